@@ -1,0 +1,32 @@
+# mvp: `make repro` runs the pipeline on the default profile, `make test` runs every test.
+SHELL := /bin/bash
+VENV := .venv
+STAMP := $(VENV)/.installed
+export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
+export MUJOCO_GL := egl
+export PYOPENGL_PLATFORM := egl
+
+.PHONY: setup repro paper test test-fast lint bench
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	./scripts/setup.sh
+
+setup: $(STAMP)
+
+repro: $(STAMP)
+	dvc repro
+
+paper: $(STAMP)  ## the paper's profile (1500 views, 17k samples, 100 epochs, 1280x720)
+	dvc exp run $(foreach kv,$(shell python scripts/profile_args.py profiles/paper.yaml),-S '$(kv)')
+
+test: $(STAMP)
+	pytest -q
+
+test-fast: $(STAMP)  ## the inner loop: everything but the dvc pipeline tests
+	pytest -q -m "not slow"
+
+lint: $(STAMP)
+	ruff check pipeline stages tests benchmarks && ruff format --check pipeline stages tests benchmarks
+
+bench: $(STAMP)
+	for b in benchmarks/*.py; do python $$b | tail -n 1; done

@@ -1,0 +1,291 @@
+"""Typed models of each ``params.yaml`` section.
+
+Every section is a frozen pydantic model with extra keys forbidden, so a typo in ``params.yaml``
+fails loudly with the key's dotted name.  Stages load only the sections they read (see
+``dvc.yaml``); library code receives these objects, never a raw dict.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pipeline.errors import MvpError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ConfigError(MvpError, ValueError):
+    """A params value is wrong; the message names the key and how to fix it."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Range = tuple[float, float]
+
+
+def _check_range(name: str, r: Range, lo: float | None = None, hi: float | None = None) -> None:
+    if not r[0] <= r[1]:
+        raise ValueError(f"{name}: lower bound {r[0]} exceeds upper bound {r[1]}; write [low, high]")
+    if lo is not None and r[0] < lo:
+        raise ValueError(f"{name}: {r[0]} is below the allowed minimum {lo}")
+    if hi is not None and r[1] > hi:
+        raise ValueError(f"{name}: {r[1]} is above the allowed maximum {hi}")
+
+
+class ObjectsConfig(_Section):
+    """The object catalog (paper: 65 similar + 18 novel objects)."""
+
+    mesh_dir: str | None = Field(
+        None, description="folder of .obj/.stl meshes; null = pybullet_data/random_urdfs"
+    )
+    mesh_scale: float = Field(1.0, gt=0, description="uniform scale to metres for mesh_dir meshes")
+    default_extent_m: float = Field(
+        0.075, gt=0, description="default catalog: largest bounding-box extent after scaling"
+    )
+    max_grasp_width_m: float = Field(
+        0.07, gt=0, description="default catalog: keep meshes whose smallest extent is below this"
+    )
+    n_similar: int = Field(65, ge=1)
+    n_novel: int = Field(18, ge=0)
+    density_kg_m3: float = Field(400.0, gt=0)
+    mass_range_kg: Range = (0.05, 0.25)
+    friction: float = Field(1.0, gt=0)
+
+    @model_validator(mode="after")
+    def _ranges(self) -> ObjectsConfig:
+        _check_range("objects.mass_range_kg", self.mass_range_kg, lo=1e-3)
+        return self
+
+
+class SceneConfig(_Section):
+    """Table and the semi-enclosed compartment (a cabinet cell open toward -y... see sim.scene)."""
+
+    variant: Literal["cabinet", "open_table"] = "cabinet"
+    table_height_m: float = Field(0.40, gt=0)
+    compartment_width_m: float = Field(0.36, gt=0.05)
+    compartment_depth_m: float = Field(0.30, gt=0.05)
+    compartment_height_m: float = Field(0.30, gt=0.05)
+    wall_thickness_m: float = Field(0.012, gt=0)
+    object_setback_m: float = Field(
+        0.12, gt=0, description="object centre behind the compartment's front opening"
+    )
+
+
+class CameraConfig(_Section):
+    """A RealSense-D435-like pinhole (paper: 1280x720, vertical FOV ~42 deg)."""
+
+    width: int = Field(320, ge=16, le=8192)
+    height: int = Field(180, ge=16, le=8192)
+    fovy_deg: float = Field(42.0, gt=1, lt=170)
+    near_m: float = Field(0.03, gt=0)
+    far_m: float = Field(3.0, gt=0)
+
+    @model_validator(mode="after")
+    def _planes(self) -> CameraConfig:
+        if self.far_m <= self.near_m:
+            raise ValueError("camera.far_m must exceed camera.near_m")
+        return self
+
+
+class ViewsConfig(_Section):
+    """The admissible viewpoint region shared by render, samples and evaluate.
+
+    Spherical coordinates about the object centre, azimuth 0 = straight out of the opening,
+    elevation 0 = horizontal.  Side views only: elevation is capped below 75 deg (never top-down).
+    """
+
+    azimuth_deg: Range = (-60.0, 60.0)
+    elevation_deg: Range = (0.0, 45.0)
+    distance_m: Range = (0.35, 0.60)
+    max_tries: int = Field(200, ge=1, description="redraws per viewpoint before giving up")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> ViewsConfig:
+        _check_range("views.azimuth_deg", self.azimuth_deg, lo=-180, hi=180)
+        _check_range("views.elevation_deg", self.elevation_deg, lo=-30, hi=75)
+        _check_range("views.distance_m", self.distance_m, lo=0.05)
+        return self
+
+
+class RenderConfig(_Section):
+    n_views: int = Field(128, ge=1, description="candidate viewpoints per object (paper 1500)")
+    n_points: int = Field(2048, ge=16, description="fixed size of each stored per-view object cloud")
+    scene_points: int = Field(2048, ge=16, description="fixed size of each stored scene cloud")
+    scene_radius_m: float = Field(0.15, gt=0, description="keep scene points this near the object")
+    scene_voxel_m: float = Field(0.006, gt=0)
+    save_masks: bool = False
+
+
+class ScoringConfig(_Section):
+    quality: str = Field("grasp", description="registered name or 'package.module:function'")
+    repeats: int = Field(2, ge=1, description="detections per view (paper 5)")
+    top_k: int = Field(10, ge=1, description="mean of the top-k grasp scores (paper 10)")
+    friction_mu: float = Field(0.5, gt=0, description="friction coefficient of the cone test")
+    n_candidates: int = Field(256, ge=8, description="contact points sampled per detection")
+    surface_points: int = Field(2000, ge=2000, description="mesh samples for visible_surface")
+    visible_tol_m: float = Field(0.004, gt=0)
+
+
+class OptimumConfig(_Section):
+    top_m: int = Field(64, ge=2, description="best views clustered (paper 800)")
+    eps_scale: float = Field(1.5, gt=0)
+    min_samples: int = Field(4, ge=1)
+
+
+class SamplesConfig(_Section):
+    count: int = Field(2000, ge=1, description="total samples (paper 17k)")
+    test_fraction: float = Field(0.1, ge=0, lt=1)
+    shard_size: int = Field(256, ge=1, description="samples per Zarr shard")
+    chunk_size: int = Field(1, ge=1, description="samples per Zarr chunk inside a shard")
+    n_points: int = Field(1024, ge=16)
+    mask_size: int = Field(96, ge=16)
+    dropout_max: float = Field(0.2, ge=0, lt=1, description="random point dropout fraction, max")
+    yaw_deg: float = Field(30.0, ge=0, le=180)
+    position_jitter_m: Range = (-0.03, 0.03)
+    scale_range: Range = (0.9, 1.1)
+    rot_offset_deg: float = Field(3.0, ge=0, le=20, description="random minor camera offsets")
+    depth_noise: bool = False
+    distractors: int = Field(0, ge=0, le=4)
+    max_draws: int = Field(20, ge=1, description="redraws per sample before it is an error")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> SamplesConfig:
+        _check_range("samples.position_jitter_m", self.position_jitter_m)
+        _check_range("samples.scale_range", self.scale_range, lo=0.1)
+        if self.chunk_size > self.shard_size or self.shard_size % self.chunk_size:
+            raise ValueError("samples.chunk_size must divide samples.shard_size")
+        return self
+
+
+class ModelConfig(_Section):
+    modalities: Literal["points_mask", "points", "mask"] = "points_mask"
+    point_encoders: Literal[
+        "pointnext_pointnet2", "pointnext", "pointnet2", "pointnet2_mlp", "pointnext_mlp"
+    ] = "pointnext_pointnet2"
+    fusion: Literal["transformer", "mlp"] = "transformer"
+    width: int = Field(128, ge=8)
+    layers: int = Field(2, ge=1)
+    heads: int = Field(4, ge=1)
+    centroids: int = Field(32, ge=4, description="last set-abstraction centroids = point tokens")
+    mask_base_width: int = Field(16, ge=4, description="ResNet-18 stem width (standard: 64)")
+    dropout: float = Field(0.0, ge=0, lt=1)
+    backbone_checkpoint: str | None = None
+
+    @model_validator(mode="after")
+    def _heads(self) -> ModelConfig:
+        if self.width % self.heads:
+            raise ValueError("model.width must be divisible by model.heads")
+        return self
+
+
+class TrainConfig(_Section):
+    epochs: int = Field(12, ge=1)
+    batch_size: int = Field(32, ge=1)
+    lr: float = Field(5e-4, gt=0)
+    backbone_lr: float | None = Field(None, description="null = train.lr (from scratch)")
+    weight_decay: float = Field(1e-4, ge=0)
+    step_size: int = Field(20, ge=1)
+    gamma: float = Field(0.7, gt=0, le=1)
+    lambda_rot: float = Field(1.0, ge=0)
+    num_workers: int = Field(0, ge=0)
+    shuffle_buffer: int = Field(1024, ge=1)
+    device: Literal["cpu", "cuda", "auto"] = "cpu"
+
+
+class EvaluateConfig(_Section):
+    trials: int = Field(80, ge=1, description="trials per group (paper 250)")
+    top_n: int = Field(5, ge=1, description="grasps executed per view (SR-5)")
+    oracle_views: int = Field(32, ge=1)
+    grip_force_n: float = Field(20.0, gt=0)
+    lift_m: float = Field(0.10, gt=0)
+    bootstrap: int = Field(2000, ge=100)
+    correlation_views: int = Field(200, ge=10)
+    declutter_rounds: int = Field(10, ge=0)
+    detectors: tuple[str, ...] = ("antipodal", "tsdf")
+
+
+class ComputeConfig(_Section):
+    """Never a DVC dep: it cannot change a byte of any output."""
+
+    scheduler: str = Field("local", description="local | synchronous | tcp://host:port")
+    workers: int = Field(2, ge=1)
+
+    @model_validator(mode="after")
+    def _scheduler(self) -> ComputeConfig:
+        if self.scheduler not in ("local", "synchronous") and not self.scheduler.startswith(
+            "tcp://"
+        ):
+            raise ValueError(
+                f"compute.scheduler={self.scheduler!r}: use 'local', 'synchronous' or a "
+                "'tcp://host:port' dask.distributed scheduler address"
+            )
+        return self
+
+
+SECTIONS: dict[str, type[_Section]] = {
+    "objects": ObjectsConfig,
+    "scene": SceneConfig,
+    "camera": CameraConfig,
+    "views": ViewsConfig,
+    "render": RenderConfig,
+    "scoring": ScoringConfig,
+    "optimum": OptimumConfig,
+    "samples": SamplesConfig,
+    "model": ModelConfig,
+    "train": TrainConfig,
+    "evaluate": EvaluateConfig,
+    "compute": ComputeConfig,
+}
+
+
+class Params(_Section):
+    seed: int = 0
+    objects: ObjectsConfig = ObjectsConfig()
+    scene: SceneConfig = SceneConfig()
+    camera: CameraConfig = CameraConfig()
+    views: ViewsConfig = ViewsConfig()
+    render: RenderConfig = RenderConfig()
+    scoring: ScoringConfig = ScoringConfig()
+    optimum: OptimumConfig = OptimumConfig()
+    samples: SamplesConfig = SamplesConfig()
+    model: ModelConfig = ModelConfig()
+    train: TrainConfig = TrainConfig()
+    evaluate: EvaluateConfig = EvaluateConfig()
+    compute: ComputeConfig = ComputeConfig()
+
+
+def _format_error(path: Path, err: ValidationError) -> str:
+    first = err.errors()[0]
+    key = ".".join(str(p) for p in first["loc"])
+    msg = first["msg"].removeprefix("Value error, ")
+    return f"{path}: {key}: {msg}"
+
+
+def parse_params(raw: dict[str, Any], source: Path | str = "params.yaml") -> Params:
+    try:
+        return Params.model_validate(raw or {})
+    except ValidationError as err:
+        raise ConfigError(_format_error(Path(source), err)) from None
+
+
+def load_params(path: Path | str = "params.yaml") -> Params:
+    """Read and validate ``params.yaml``; raise :class:`ConfigError` naming the bad key."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such params file; run from the repo root or pass --params")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML ({err})") from None
+    if raw is not None and not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping of sections at top level")
+    return parse_params(raw or {}, path)
+
+
+def resolve_path(p: str, root: Path | str = ".") -> Path:
+    """A params path: absolute, or relative to the repo root."""
+    q = Path(p).expanduser()
+    return q if q.is_absolute() else Path(root) / q

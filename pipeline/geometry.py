@@ -1,0 +1,127 @@
+"""Frames, quaternions and the paper's label equations.
+
+Conventions (ARCHITECTURE.md): world z-up; quaternions (w, x, y, z) scalar first; camera poses are
+the OpenCV camera frame (x right, y down, z forward) expressed in the world.  MuJoCo cameras look
+along -z with y up: ``R_cv = R_mj @ diag(1, -1, -1)``, converted only here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+WORLD_UP = np.array([0.0, 0.0, 1.0])
+CV_FROM_MJ = np.diag([1.0, -1.0, -1.0])
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """q: (..., 4) w-x-y-z -> (..., 3, 3) rotation matrices."""
+    return Rotation.from_quat(np.asarray(q, dtype=np.float64), scalar_first=True).as_matrix()
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """R: (..., 3, 3) -> (..., 4) w-x-y-z with w >= 0 (canonical sign)."""
+    q = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(scalar_first=True)
+    return canonical_quat(q)
+
+
+def canonical_quat(q: np.ndarray) -> np.ndarray:
+    """Pick the sign of q (same rotation as -q) with w >= 0."""
+    q = np.asarray(q, dtype=np.float64)
+    sign = np.where(q[..., :1] < 0, -1.0, 1.0)
+    return q * sign
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b, w-x-y-z."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Geodesic angle (rad) between rotations a and b; q and -q are the same rotation."""
+    d = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """OpenCV camera rotation (world <- camera) at ``eye`` looking at ``target`` with no roll.
+
+    The camera x axis is horizontal and the image y axis points toward world -z.  Raises for a
+    view straight up or down, where "no roll" is undefined (admissible views never are).
+    """
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    x = np.cross(z, WORLD_UP)
+    n = np.linalg.norm(x, axis=-1, keepdims=True)
+    if np.any(n < 1e-6):
+        raise ValueError("look_at: viewing direction is vertical; no-roll orientation undefined")
+    x = x / n
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
+
+
+def pose_to_vec(t: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(3,), (3, 3) -> (7,) position + w-x-y-z quaternion."""
+    return np.concatenate([np.asarray(t, dtype=np.float64), matrix_to_quat(R)])
+
+
+def cv_to_mujoco_quat(q_cv: np.ndarray) -> np.ndarray:
+    """OpenCV camera orientation -> MuJoCo camera orientation (looks along -z, y up)."""
+    return matrix_to_quat(quat_to_matrix(q_cv) @ CV_FROM_MJ)
+
+
+def target_orientation(t_best: np.ndarray, t_obj: np.ndarray) -> np.ndarray:
+    """q_target: looking from t_best at the object centre with no roll (w-x-y-z)."""
+    return matrix_to_quat(look_at(t_best, t_obj))
+
+
+def best_position(t_obj: np.ndarray, q_obj: np.ndarray, p_cam_obj: np.ndarray) -> np.ndarray:
+    """Paper Eq. 1: t_best = t_obj + R(q_obj) p_cam^obj."""
+    return np.asarray(t_obj, dtype=np.float64) + quat_to_matrix(q_obj) @ np.asarray(p_cam_obj)
+
+
+def delta_pose(
+    t_cam: np.ndarray, q_cam: np.ndarray, t_best: np.ndarray, q_target: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Paper Eq. 2: Δt = R(q_cam)ᵀ (t_best − t_cam), Δq = q_cam⁻¹ ⊗ q_target (w >= 0)."""
+    R_cam = quat_to_matrix(q_cam)
+    dt = R_cam.T @ (np.asarray(t_best, dtype=np.float64) - np.asarray(t_cam, dtype=np.float64))
+    dq = canonical_quat(quat_mul(quat_conj(q_cam), q_target))
+    return dt, dq / np.linalg.norm(dq)
+
+
+def apply_delta(
+    t_cam: np.ndarray, q_cam: np.ndarray, dt: np.ndarray, dq: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`delta_pose`: the camera pose after the adjustment ΔT."""
+    dq = np.asarray(dq, dtype=np.float64)
+    dq = dq / np.linalg.norm(dq)
+    t_new = np.asarray(t_cam, dtype=np.float64) + quat_to_matrix(q_cam) @ np.asarray(dt)
+    q_new = canonical_quat(quat_mul(q_cam, dq))
+    return t_new, q_new
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """Rotation about world z by ``yaw`` rad, w-x-y-z."""
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def transform_points(points: np.ndarray, t: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """points (N, 3) in frame A -> frame B given the pose (t, R) of A in B."""
+    return np.asarray(points) @ np.asarray(R).T + np.asarray(t)

@@ -1,0 +1,64 @@
+"""Franka Hand geometry: the one place detectors and physics read the gripper from.
+
+Grasp frame convention (a 4x4 pose ``T`` in whatever frame the caller uses, camera or world):
+
+* origin  = the grasp centre, midway between the two finger pads' centres;
+* x axis  = the closing axis (finger A at origin - w/2 x, finger B at origin + w/2 x);
+* z axis  = the approach axis: the direction the hand travels toward the object
+            (the palm sits at origin - (FINGER_DEPTH) z, fingertips at origin + FINGER_DEPTH/2 z);
+* y axis  = z × x (along the finger pads' width).
+
+All lengths are metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MAX_OPENING_M = 0.08  # Franka Hand stroke
+FINGER_DEPTH_M = 0.05  # finger length along the approach axis
+FINGER_WIDTH_M = 0.02  # pad extent along y
+FINGER_THICKNESS_M = 0.012  # finger extent along x (outside the opening)
+PALM_SIZE_M = (0.20, 0.06, 0.05)  # hand body: along x (closing), y, z (approach)
+PREGRASP_OFFSET_M = 0.10  # pre-grasp standoff along -z (Procedure 1 / issue 6)
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box in the grasp frame: centre and half extents (metres)."""
+
+    center: tuple[float, float, float]
+    half: tuple[float, float, float]
+
+
+def finger_pad_centre_z() -> float:
+    """z of the finger pads' centre in the grasp frame (the pads span [-d/2, d/2])."""
+    return 0.0
+
+
+def hand_boxes(width: float) -> list[Box]:
+    """Collision boxes of the open hand at opening ``width``, in the grasp frame.
+
+    Two fingers (outside the opening, so an object inside the opening never collides) and the
+    palm behind them.  Detectors test observed points against these; physics builds the same
+    shapes as MuJoCo geoms.
+    """
+    w = float(np.clip(width, 0.0, MAX_OPENING_M))
+    fx = w / 2 + FINGER_THICKNESS_M / 2
+    fz = 0.0
+    finger_half = (FINGER_THICKNESS_M / 2, FINGER_WIDTH_M / 2, FINGER_DEPTH_M / 2)
+    palm_half = (PALM_SIZE_M[0] / 2, PALM_SIZE_M[1] / 2, PALM_SIZE_M[2] / 2)
+    palm_z = -FINGER_DEPTH_M / 2 - PALM_SIZE_M[2] / 2
+    return [
+        Box((-fx, 0.0, fz), finger_half),
+        Box((fx, 0.0, fz), finger_half),
+        Box((0.0, 0.0, palm_z), palm_half),
+    ]
+
+
+def closing_region(width: float) -> Box:
+    """The volume swept between the pads when closing from ``width`` (grasp frame)."""
+    w = float(np.clip(width, 0.0, MAX_OPENING_M))
+    return Box((0.0, 0.0, 0.0), (w / 2, FINGER_WIDTH_M / 2, FINGER_DEPTH_M / 2))

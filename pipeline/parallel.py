@@ -1,0 +1,84 @@
+"""Map a function over items with dask, from the ``compute`` params section.
+
+``local`` starts a ``distributed.LocalCluster`` (processes, one thread each), ``synchronous``
+runs in-process (debugging), a ``tcp://`` address joins an existing cluster.  Results come back
+in item order whatever the scheduling, so outputs never depend on the worker count.  Workers set
+``MUJOCO_GL=egl`` and single-threaded BLAS/LLVMpipe before anything imports mujoco.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+from tqdm.auto import tqdm
+
+from pipeline.config import ComputeConfig
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+WORKER_ENV = {
+    "MUJOCO_GL": "egl",
+    "PYOPENGL_PLATFORM": "egl",
+    "LP_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+}
+
+
+def set_worker_env() -> None:
+    """Set the per-process environment (idempotent; call before importing mujoco)."""
+    for k, v in WORKER_ENV.items():
+        os.environ.setdefault(k, v)
+
+
+def map_items(
+    fn: Callable[[T], R],
+    items: Sequence[T],
+    compute: ComputeConfig,
+    desc: str = "items",
+    progress: bool = True,
+) -> list[R]:
+    """``[fn(x) for x in items]`` on the configured scheduler, with a progress bar.
+
+    A task that raises is retried once on another worker (a killed worker's tasks are resubmitted
+    by dask itself); a second failure propagates, so no item is ever silently missing.
+    """
+    items = list(items)
+    if compute.scheduler == "synchronous" or len(items) == 0:
+        set_worker_env()
+        return [fn(x) for x in tqdm(items, desc=desc, disable=not progress)]
+
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if compute.scheduler == "local":
+        cluster = LocalCluster(
+            n_workers=compute.workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            env=dict(WORKER_ENV),
+            silence_logs=logging.ERROR,
+        )
+        client = Client(cluster)
+    else:
+        client = Client(compute.scheduler)
+    try:
+        client.run(set_worker_env)
+        futures = client.map(fn, items, pure=False, retries=1)
+        index = {f.key: i for i, f in enumerate(futures)}
+        results: list[Any] = [None] * len(items)
+        with tqdm(total=len(items), desc=desc, disable=not progress) as bar:
+            for fut in as_completed(futures):
+                results[index[fut.key]] = fut.result()
+                bar.update()
+        return results
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

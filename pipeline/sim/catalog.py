@@ -1,0 +1,196 @@
+"""The object catalog: which meshes, at what scale, split into similar and novel.
+
+Default (``objects.mesh_dir`` pointing at pybullet's folder, the shipped params, or null): the
+1000 meshes bundled in the ``pybullet`` wheel (``pybullet_data/random_urdfs``),
+each scaled so its largest bounding-box extent is ``objects.default_extent_m`` and kept when its
+smallest extent is below ``objects.max_grasp_width_m`` (something the 8 cm Franka Hand can close
+on), taken in numeric order until ``n_similar + n_novel`` are found.  Bring-your-own:
+``objects.mesh_dir`` (a folder of .obj/.stl) scaled uniformly by ``objects.mesh_scale``, all
+meshes used, split in the same 65:18 proportion.
+
+Collision geometry is the mesh's **convex hull** (MuJoCo collides meshes through their hull
+anyway), and the hull is also what we render, so depth and physics agree (FINDINGS.md: grasps
+aimed into concavities that physics fills fail).  A convex decomposition (CoACD) would keep
+concavities but costs a new dependency and seconds per object; the random_urdfs blobs are
+mostly convex-ish, so the hull is the better trade here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import ObjectsConfig, resolve_path
+from pipeline.errors import MvpError
+
+MESH_SUFFIXES = (".obj", ".stl")
+MIN_SIZE_M = 0.01
+MAX_SIZE_M = 0.50
+
+
+@dataclass(frozen=True)
+class CatalogObject:
+    """One object: hull geometry in its own frame (origin = bbox centre after scaling)."""
+
+    object_id: str
+    name: str
+    mesh_path: Path
+    mesh_rel: str  # path relative to the catalog root (stored in artifacts; no host paths)
+    scale: float
+    group: str  # "similar" | "novel"
+    hull_vertices: np.ndarray  # (V, 3) f8, object frame, metres
+    hull_faces: np.ndarray  # (F, 3) i4
+    extent: np.ndarray  # (3,) bbox extent, metres
+    volume_m3: float
+    mass_kg: float
+    friction: float
+
+
+def default_mesh_root() -> Path:
+    import pybullet_data
+
+    return Path(pybullet_data.getDataPath()) / "random_urdfs"
+
+
+def is_default_layout(root: Path) -> bool:
+    """pybullet's random_urdfs layout: one folder per object holding NNN.obj and NNN.urdf."""
+    return root.name == "random_urdfs" and any(root.glob("*/*.urdf"))
+
+
+def mesh_root(cfg: ObjectsConfig, repo_root: Path | str = ".") -> Path:
+    if cfg.mesh_dir is None:
+        return default_mesh_root()
+    root = resolve_path(cfg.mesh_dir, repo_root)
+    if not root.is_dir():
+        raise MvpError(
+            f"objects.mesh_dir: {root} is not a folder; give a folder of .obj/.stl meshes "
+            "(relative to the repo root or absolute), or null for the default catalog"
+        )
+    return root
+
+
+def list_meshes(cfg: ObjectsConfig, root: Path) -> list[Path]:
+    if is_default_layout(root):
+        return sorted(root.glob("*/*.obj"), key=lambda p: p.stem)
+    files = sorted(p for p in root.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+    if not files:
+        raise MvpError(f"objects.mesh_dir: {root} holds no .obj or .stl files")
+    return files
+
+
+def load_vertices(path: Path) -> np.ndarray:
+    """(V, 3) vertices of a mesh file; :class:`MvpError` if missing, empty or unparsable."""
+    if not path.is_file():
+        raise MvpError(f"mesh {path}: file not found")
+    if path.stat().st_size == 0:
+        raise MvpError(f"mesh {path}: file is empty; replace or remove it")
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(path), print_progress=False)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    if v.size == 0 or len(mesh.triangles) == 0 or not np.all(np.isfinite(v)):
+        raise MvpError(f"mesh {path}: no readable triangles (unparsable or empty mesh)")
+    return v
+
+
+def _hull(points: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray, float]:
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(points)
+    except (QhullError, ValueError):
+        raise MvpError(f"mesh {path}: zero volume (flat or degenerate); it cannot be grasped") from None
+    if hull.volume < 1e-9:
+        raise MvpError(f"mesh {path}: zero volume (flat or degenerate); it cannot be grasped")
+    used = np.unique(hull.simplices)
+    remap = -np.ones(len(points), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    faces = remap[hull.simplices].astype(np.int32)
+    verts = points[used]
+    # orient faces outward (qhull's simplices are unordered)
+    centre = verts.mean(axis=0)
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    flip = np.einsum("ij,ij->i", np.cross(b - a, c - a), a - centre) < 0
+    faces[flip] = faces[flip][:, [0, 2, 1]]
+    return verts, faces, float(hull.volume)
+
+
+def object_id(path: Path, scale: float) -> str:
+    h = hashlib.sha256(path.read_bytes())
+    h.update(repr(float(scale)).encode())
+    return h.hexdigest()[:12]
+
+
+def make_object(
+    path: Path, rel: str, scale: float, group: str, cfg: ObjectsConfig, check_size: bool = True
+) -> CatalogObject:
+    v = load_vertices(path) * scale
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    extent = hi - lo
+    if check_size and (extent.max() < MIN_SIZE_M or extent.max() > MAX_SIZE_M):
+        raise MvpError(
+            f"mesh {path}: {extent.max() * 100:.1f} cm across after scaling by {scale:g}; objects "
+            f"must be {MIN_SIZE_M * 100:.0f}-{MAX_SIZE_M * 100:.0f} cm: fix objects.mesh_scale"
+        )
+    verts, faces, volume = _hull(v - (lo + hi) / 2, path)
+    lo_m, hi_m = cfg.mass_range_kg
+    mass = float(np.clip(volume * cfg.density_kg_m3, lo_m, hi_m))
+    return CatalogObject(
+        object_id=object_id(path, scale),
+        name=path.stem,
+        mesh_path=path,
+        mesh_rel=rel,
+        scale=float(scale),
+        group=group,
+        hull_vertices=verts,
+        hull_faces=faces,
+        extent=extent,
+        volume_m3=volume,
+        mass_kg=mass,
+        friction=cfg.friction,
+    )
+
+
+def split_counts(n: int, cfg: ObjectsConfig) -> tuple[int, int]:
+    """Similar/novel counts for ``n`` user meshes in the 65:18 proportion, >= 1 similar."""
+    total = cfg.n_similar + cfg.n_novel
+    n_sim = max(1, int(round(n * cfg.n_similar / total)))
+    return n_sim, n - n_sim
+
+
+def build_catalog(cfg: ObjectsConfig, repo_root: Path | str = ".") -> list[CatalogObject]:
+    """The ordered catalog, similar objects first.  Deterministic: no randomness, sorted files."""
+    root = mesh_root(cfg, repo_root)
+    files = list_meshes(cfg, root)
+    if not is_default_layout(root):
+        n_sim, _ = split_counts(len(files), cfg)
+        return [
+            make_object(p, p.name, cfg.mesh_scale, "similar" if i < n_sim else "novel", cfg)
+            for i, p in enumerate(files)
+        ]
+    want = cfg.n_similar + cfg.n_novel
+    out: list[CatalogObject] = []
+    for p in files:
+        v = load_vertices(p)
+        ext = v.max(axis=0) - v.min(axis=0)
+        scale = cfg.default_extent_m / float(ext.max())
+        if ext.min() * scale >= cfg.max_grasp_width_m:
+            continue
+        group = "similar" if len(out) < cfg.n_similar else "novel"
+        out.append(make_object(p, f"{p.parent.name}/{p.name}", scale, group, cfg))
+        if len(out) == want:
+            break
+    if len(out) < want:
+        raise MvpError(
+            f"objects: only {len(out)} default meshes pass the size filter; lower "
+            "objects.n_similar/n_novel or raise objects.max_grasp_width_m"
+        )
+    return out
+
+
+def mesh_files(cfg: ObjectsConfig, repo_root: Path | str = ".") -> list[Path]:
+    """The mesh files the catalog reads (DVC deps of the stages that load meshes)."""
+    return [o.mesh_path for o in build_catalog(cfg, repo_root)]

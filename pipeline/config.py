@@ -125,6 +125,9 @@ class ScoringConfig(_Section):
     top_k: int = Field(10, ge=1, description="mean of the top-k grasp scores (paper 10)")
     friction_mu: float = Field(0.5, gt=0, description="friction coefficient of the cone test")
     n_candidates: int = Field(256, ge=8, description="contact points sampled per detection")
+    approach_angles: int = Field(
+        4, ge=1, description="approach directions tried about each closing axis (antipodal)"
+    )
     surface_points: int = Field(2000, ge=2000, description="mesh samples for visible_surface")
     visible_tol_m: float = Field(0.004, gt=0)
 
@@ -146,6 +149,7 @@ class SamplesConfig(_Section):
     yaw_deg: float = Field(30.0, ge=0, le=180)
     position_jitter_m: Range = (-0.03, 0.03)
     scale_range: Range = (0.9, 1.1)
+    scale_levels: int = Field(3, ge=1, description="scales drawn from, evenly over scale_range")
     rot_offset_deg: float = Field(3.0, ge=0, le=20, description="random minor camera offsets")
     depth_noise: bool = False
     distractors: int = Field(0, ge=0, le=4)

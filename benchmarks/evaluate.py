@@ -1,0 +1,156 @@
+"""Physics throughput of grasp execution vs a bare ``mj_step`` loop of the same model.
+
+Run from the repo root: ``python benchmarks/evaluate.py``.  The scene is the real one
+(``pipeline.sim.scene.build_spec``: table + cabinet compartment) holding a 5 x 10 x 5 cm, 0.1 kg
+box, plus the gripper of ``pipeline.grasps.physics``.  It executes perturbed front and top-down
+grasps (reset to S0 between them, as Procedure 1 does) and times them.  The bare rate replays
+exactly the same steps (execution is deterministic) and counts only the time spent inside
+``mj_step``, so both rates see the same contact load; the ratio is the share of wall time that
+is physics, i.e. 1 - Python overhead.  For reference it also times ``mj_step(..., nstep=n)`` from
+S0 (hand parked, box at rest: few contacts) and from a holding state (box in the lifted hand).
+
+physics_over_bare = grasp steps/s / bare steps/s of the same steps  (target >= 0.8).
+The last stdout line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pipeline.config import CameraConfig, EvaluateConfig, ObjectsConfig, SceneConfig  # noqa: E402
+from pipeline.grasps import physics  # noqa: E402
+from pipeline.sim import names  # noqa: E402
+from pipeline.sim.catalog import make_object  # noqa: E402
+from pipeline.sim.layout import Layout  # noqa: E402
+from pipeline.sim.scene import Placement, build_spec  # noqa: E402
+
+N_GRASPS = 60
+BARE_STEPS = 20_000
+HALF = np.array([0.025, 0.05, 0.025])  # box half extents, metres (narrow side along world x)
+
+
+def box_object(tmp: Path):
+    v = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * HALF
+    path = tmp / "box.obj"
+    quads = [(1, 2, 4, 3), (5, 7, 8, 6), (1, 5, 6, 2), (3, 4, 8, 7), (1, 3, 7, 5), (2, 6, 8, 4)]
+    tris = [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
+    text = "".join(f"v {a} {b} {c}\n" for a, b, c in v) + "".join(
+        f"f {a} {b} {c}\n" for a, b, c in tris
+    )
+    path.write_text(text)
+    cfg = ObjectsConfig(mass_range_kg=(0.1, 0.1))
+    return make_object(path, "box.obj", 1.0, "similar", cfg)
+
+
+def grasp_poses(centre: np.ndarray, rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    """Alternating front (approach +y, into the compartment) and top-down grasps, perturbed."""
+    out = []
+    for i in range(n):
+        T = np.eye(4)
+        dx, dz, dyaw = rng.uniform(-0.004, 0.004), rng.uniform(-0.003, 0.003), rng.normal(0, 0.03)
+        c, s = np.cos(dyaw), np.sin(dyaw)
+        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        if i % 2 == 0:  # front: x closing, y = -world z (palm 6 cm tall), z = +world y
+            R = np.column_stack([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+            p = centre + np.array([dx, -0.032, 0.01 + dz])  # palm 7 mm off the front face
+        else:  # top-down
+            R = np.diag([1.0, -1.0, -1.0])
+            p = centre + np.array([dx, rng.uniform(-0.01, 0.01), 0.005 + dz])
+        T[:3, :3], T[:3, 3] = Rz @ R, p
+        out.append(T)
+    return out
+
+
+def bare_rate(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray) -> float:
+    physics.reset(model, data, state)
+    mujoco.mj_step(model, data, nstep=200)  # warm caches
+    t = time.perf_counter()
+    mujoco.mj_step(model, data, nstep=BARE_STEPS)
+    return BARE_STEPS / (time.perf_counter() - t)
+
+
+def main() -> dict:
+    scene, camera, cfg = SceneConfig(), CameraConfig(), EvaluateConfig()
+    lay = Layout.from_config(scene)
+    with tempfile.TemporaryDirectory() as tmp:
+        obj = box_object(Path(tmp))
+    centre = np.array([0.0, lay.setback, lay.table_z + HALF[2]])
+    spec = build_spec(scene, camera, [Placement(obj, centre, np.array([1.0, 0, 0, 0]))])
+    physics.add_gripper(spec, cfg.grip_force_n)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    physics.settle(model, data, 300)
+    s0 = physics.capture(model, data)
+    body = names.object_body(0)
+
+    poses = grasp_poses(data.xpos[model.body(body).id].copy(), np.random.default_rng(0), N_GRASPS)
+
+    def run_all() -> tuple[int, list[str], float]:
+        steps, reasons, wall = 0, [], 0.0
+        for T in poses:
+            physics.reset(model, data, s0)
+            t = time.perf_counter()
+            r = physics.execute_grasp(model, data, T, 0.07, cfg, body)
+            wall += time.perf_counter() - t
+            steps += r.physics_steps
+            reasons.append(r.reason)
+        return steps, reasons, wall
+
+    steps, reasons, wall = run_all()
+    grasp_rate = steps / wall
+
+    # bare: the very same steps (deterministic replay), timing only the time inside mj_step
+    inner = [0.0]
+    raw_step = mujoco.mj_step
+
+    def timed_step(*args, **kwargs):
+        t = time.perf_counter()
+        raw_step(*args, **kwargs)
+        inner[0] += time.perf_counter() - t
+
+    mujoco.mj_step = timed_step
+    try:
+        steps2, reasons2, _ = run_all()
+    finally:
+        mujoco.mj_step = raw_step
+    assert (steps2, reasons2) == (steps, reasons), "replay diverged: execution is not deterministic"
+    bare_same = steps / inner[0]
+
+    # reference rates from two fixed states: S0 (hand parked) and holding (end of a success)
+    physics.reset(model, data, s0)
+    physics.execute_grasp(model, data, poses[1], 0.07, cfg, body)
+    holding = physics.capture(model, data)
+    bare_s0 = bare_rate(model, data, s0)
+    bare_hold = bare_rate(model, data, holding)
+    ok = sum(x == "success" for x in reasons)
+    return {
+        "grasps": N_GRASPS,
+        "success_rate": ok / N_GRASPS,
+        "reasons": {k: reasons.count(k) for k in sorted(set(reasons))},
+        "ms_per_grasp": 1000 * wall / N_GRASPS,
+        "grasps_per_s": N_GRASPS / wall,
+        "steps_per_grasp": steps / N_GRASPS,
+        "grasp_steps_per_s": grasp_rate,
+        "bare_steps_per_s_s0": bare_s0,
+        "bare_steps_per_s_holding": bare_hold,
+        "bare_steps_per_s_same_steps": bare_same,
+        "physics_over_bare": grasp_rate / bare_same,
+        "ngeom": int(model.ngeom),
+        "timestep_s": float(model.opt.timestep),
+    }
+
+
+if __name__ == "__main__":
+    print(json.dumps(main()))

@@ -1,0 +1,364 @@
+"""Domain-randomised training samples (paper §III-A-2, §III-B), stage ``samples``.
+
+Each sample draws, from a generator keyed by (seed, "samples", index, attempt): a similar object
+whose optimum is usable, its pose in the compartment (position jitter, yaw within
+``samples.yaw_deg`` of the canonical resting pose, a scale level), optional distractors, lighting
+and colours (RGB only), and an initial admissible camera facing the object with small random
+orientation offsets.  The rendered target mask and masked cloud are preprocessed exactly as at
+inference (:func:`pipeline.inference.preprocess_observation`), and the label is paper Eq. 2 with
+t_best from Eq. 1.  A draw is rejected (and counted) when t_best leaves the admissible region,
+the target is out of view or its mask is empty; then the next attempt is drawn.
+
+All randomised objects live in one compiled "pool" scene per worker (every similar object at
+every scale level, parked out of sight); a sample moves its objects into place through their
+free joints, so one GL context serves every sample.  Arrays are created at their final size by
+the parent and each dask task writes whole shards (never two writers on one shard:
+zarr-python #3514).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.config import ComputeConfig, Params
+from pipeline.errors import MvpError
+from pipeline.geometry import (
+    best_position,
+    delta_pose,
+    quat_mul,
+    quat_to_matrix,
+    target_orientation,
+    yaw_quat,
+)
+from pipeline.render import item_rng
+
+MIN_MASK_PIXELS = 10
+PARK_Z = -5.0
+
+
+@dataclass
+class Draw:
+    """One accepted sample."""
+
+    mask: np.ndarray
+    points: np.ndarray
+    delta_t: np.ndarray
+    delta_q: np.ndarray
+    cam_pose: np.ndarray
+    obj_pose: np.ndarray
+    p_cam_obj: np.ndarray
+    object_index: int
+    rejected: Counter
+
+
+def usable_objects(optima: dict[str, Any], similar_ids: list[str]) -> tuple[list[str], dict]:
+    """Similar objects with status ok/fallback, and the excluded ones with their reasons."""
+    keep, excluded = [], {}
+    for oid in similar_ids:
+        o = optima.get(oid)
+        if o is None:
+            excluded[oid] = "no optimum in optima.json (rerun dvc repro optimum)"
+        elif o.get("status") not in ("ok", "fallback"):
+            excluded[oid] = f"optimum {o.get('status')}: {o.get('reason', '')}".strip()
+        else:
+            keep.append(oid)
+    return keep, excluded
+
+
+def scale_levels(params: Params) -> np.ndarray:
+    lo, hi = params.samples.scale_range
+    return np.linspace(lo, hi, params.samples.scale_levels) if hi > lo else np.array([lo])
+
+
+class Pool:
+    """A worker's compiled pool scene + renderer (built once per process, lazily)."""
+
+    _cache: dict[str, Pool] = {}
+
+    def __init__(self, params: Params, object_ids: list[str]):
+        from pipeline.render import ViewRenderer, canonical_pose
+        from pipeline.sim.catalog import build_catalog
+        from pipeline.sim.scene import Placement, build_spec, object_geom_ids
+
+        catalog = {o.object_id: o for o in build_catalog(params.objects)}
+        self.objects = [catalog[i] for i in object_ids]
+        self.rest = [canonical_pose(o, params.scene, params.camera) for o in self.objects]
+        self.levels = scale_levels(params)
+        placements, self.body_of = [], {}
+        for j, o in enumerate(self.objects):
+            for s_i, s in enumerate(self.levels):
+                self.body_of[(j, s_i)] = len(placements)
+                park = np.array([3.0 + 0.3 * len(placements), 3.0, PARK_Z])
+                placements.append(Placement(o, park, self.rest[j][3:], float(s)))
+        self.model = build_spec(params.scene, params.camera, placements).compile()
+        self.renderer = ViewRenderer(self.model, params.camera)
+        self.geoms = [object_geom_ids(self.model, b) for b in range(len(placements))]
+        self.qpos0 = self.model.qpos0.copy()
+
+    @classmethod
+    def get(cls, params: Params, object_ids: list[str]) -> Pool:
+        key = hashlib.sha256(
+            (params.model_dump_json() + json.dumps(object_ids)).encode()
+        ).hexdigest()
+        if key not in cls._cache:
+            cls._cache.clear()
+            cls._cache[key] = Pool(params, object_ids)
+        return cls._cache[key]
+
+    def place(self, bodies: dict[int, np.ndarray]) -> None:
+        """Move pool bodies to 7-vector poses (others parked) and update kinematics."""
+        import mujoco
+
+        d = self.renderer.data
+        d.qpos[:] = self.qpos0
+        for b, pose in bodies.items():
+            d.qpos[7 * b : 7 * b + 7] = pose
+        mujoco.mj_kinematics(self.model, d)
+
+
+def object_pose(params: Params, rest: np.ndarray, scale: float, obj, rng) -> np.ndarray:
+    """Randomised resting pose (7,) inside the compartment: xy jitter, yaw, scale."""
+    from pipeline.sim.layout import Layout
+    from pipeline.sim.scene import rest_height
+
+    cfg = params.samples
+    lay = Layout.from_config(params.scene)
+    yaw = np.radians(rng.uniform(-cfg.yaw_deg, cfg.yaw_deg))
+    q = quat_mul(yaw_quat(yaw), rest[3:])
+    q = q / np.linalg.norm(q)
+    xy = lay.object_xy() + rng.uniform(*cfg.position_jitter_m, size=2)
+    z = lay.table_z + rest_height(obj, q, scale)
+    return np.concatenate([xy, [z], q])
+
+
+def depth_noise(depth: np.ndarray, mask_any: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """D435-like noise: sigma grows with z^2 (~1 mm at 0.5 m), and dropout at depth edges."""
+    z = depth.astype(np.float64)
+    noisy = z + rng.normal(size=z.shape) * (0.004 * z**2)
+    gy, gx = np.gradient(z)
+    edge = np.hypot(gx, gy) > 0.02
+    drop = edge & (rng.random(z.shape) < 0.5)
+    noisy[drop] = 0.0
+    return noisy.astype(np.float32)
+
+
+def draw_sample(
+    params: Params, pool: Pool, optima: dict[str, Any], index: int
+) -> Draw:
+    """The sample at global ``index``: redraws until accepted (at most samples.max_draws)."""
+    from pipeline.inference import preprocess_observation
+    from pipeline.sim.camera import Intrinsics, backproject
+    from pipeline.sim.layout import Layout
+    from pipeline.views import admissible, camera_poses, perturb_orientation, sample_positions
+
+    cfg = params.samples
+    lay = Layout.from_config(params.scene)
+    K = Intrinsics.from_config(params.camera)
+    rejected: Counter = Counter()
+    n_obj = len(pool.objects)
+    for attempt in range(cfg.max_draws):
+        rng = item_rng(params.seed, "samples", index, attempt)
+        j = int(rng.integers(n_obj))
+        s_i = int(rng.integers(len(pool.levels)))
+        obj = pool.objects[j]
+        pose = object_pose(params, pool.rest[j], float(pool.levels[s_i]), obj, rng)
+        p_obj = np.asarray(optima[obj.object_id]["position"], dtype=np.float64)
+        t_best = best_position(pose[:3], pose[3:], p_obj)  # Eq. 1
+        if not admissible(t_best[None], pose[:3], params.views, lay)[0]:
+            rejected["optimum_inadmissible"] += 1
+            continue
+        bodies = {pool.body_of[(j, s_i)]: pose}
+        # distractors: other pool objects beside the target, inside the compartment
+        others = [k for k in range(n_obj) if k != j]
+        for d in range(min(cfg.distractors, len(others))):
+            k = others[int(rng.integers(len(others)))]
+            side = -1.0 if d % 2 == 0 else 1.0
+            dpose = object_pose(params, pool.rest[k], 1.0, pool.objects[k], rng)
+            dpose[0] += side * (0.09 + 0.02 * (d // 2))
+            dpose[1] += rng.uniform(0.0, 0.05)
+            bodies.setdefault(pool.body_of[(k, len(pool.levels) // 2)], dpose)
+        pool.place(bodies)
+        cam_pos = sample_positions(1, pose[:3], params.views, lay, rng)
+        cam = camera_poses(cam_pos, pose[:3])[0]
+        cam[3:] = perturb_orientation(cam[3:], cfg.rot_offset_deg, rng)
+        obs = pool.renderer.render(cam)
+        mask = np.isin(obs.geom, pool.geoms[pool.body_of[(j, s_i)]])
+        if mask.sum() < MIN_MASK_PIXELS:
+            rejected["empty_mask" if not mask.any() else "out_of_view"] += 1
+            continue
+        depth = obs.depth
+        if cfg.depth_noise:
+            depth = depth_noise(depth, mask, rng)
+        pts = backproject(depth, K, mask & (depth > 0))
+        if len(pts) < MIN_MASK_PIXELS:
+            rejected["empty_mask"] += 1
+            continue
+        m_small, p_small = preprocess_observation(
+            mask, pts, cfg.n_points, cfg.mask_size, rng, cfg.dropout_max
+        )
+        q_target = target_orientation(t_best, pose[:3])
+        dt, dq = delta_pose(cam[:3], cam[3:], t_best, q_target)  # Eq. 2
+        arrays = (p_small, dt, dq, cam, pose, p_obj)
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            rejected["non_finite"] += 1
+            continue
+        return Draw(m_small, p_small, dt, dq, cam, pose, p_obj, j, rejected)
+    raise MvpError(
+        f"samples: sample {index} was rejected {cfg.max_draws} times ({dict(rejected)}); "
+        "check views.* against the optima (plots/views/) or raise samples.max_draws"
+    )
+
+
+def split_indices(params: Params) -> dict[str, np.ndarray]:
+    """Global sample indices of each split (9:1 by sample by default), sorted."""
+    n = params.samples.count
+    n_test = int(round(n * params.samples.test_fraction))
+    perm = item_rng(params.seed, "samples", "split").permutation(n)
+    return {"train": np.sort(perm[n_test:]), "test": np.sort(perm[:n_test])}
+
+
+def _shape_of(name: str, params: Params) -> tuple[tuple[int, ...], str]:
+    c = params.samples
+    return {
+        "mask": ((c.mask_size, c.mask_size), "uint8"),
+        "points": ((c.n_points, 3), "float32"),
+        "delta_t": ((3,), "float32"),
+        "delta_q": ((4,), "float32"),
+        "cam_pose": ((7,), "float64"),
+        "obj_pose": ((7,), "float64"),
+        "p_cam_obj": ((3,), "float64"),
+        "object_index": ((), "int32"),
+        "sample_seed": ((), "int64"),
+    }[name]
+
+
+def create_store(path: Path, params: Params, object_ids: list[str], intrinsics: dict) -> None:
+    """Parent: create the groups and every array at its final size (sharded)."""
+    import zarr
+
+    from pipeline.dataset.schema import SAMPLE_ARRAYS, SPLITS
+
+    c = params.samples
+    root = zarr.open_group(str(path), mode="w", zarr_format=3)
+    root.attrs.update(
+        {
+            "n_points": c.n_points,
+            "mask_size": c.mask_size,
+            "object_ids": object_ids,
+            "intrinsics": intrinsics,
+            "shard_size": c.shard_size,
+        }
+    )
+    for split, idx in split_indices(params).items():
+        assert split in SPLITS
+        g = root.create_group(split)
+        n = len(idx)
+        for name in SAMPLE_ARRAYS:
+            tail, dtype = _shape_of(name, params)
+            shard = min(c.shard_size, max(n, 1))
+            chunk = min(c.chunk_size, shard)
+            shard -= shard % chunk
+            g.create_array(
+                name,
+                shape=(n, *tail),
+                dtype=dtype,
+                chunks=(chunk, *tail),
+                shards=(shard, *tail),
+                fill_value=0,
+            )
+
+
+def _write_shard(task: dict[str, Any]) -> dict[str, Any]:
+    """Worker: generate the samples of one shard and write them (the shard's only writer)."""
+    import zarr
+
+    params: Params = task["params"]
+    pool = Pool.get(params, task["object_ids"])
+    draws = [draw_sample(params, pool, task["optima"], int(i)) for i in task["indices"]]
+    g = zarr.open_group(str(task["path"]), mode="r+")[task["split"]]
+    lo, hi = task["lo"], task["hi"]
+    cols = {
+        "mask": np.stack([d.mask for d in draws]),
+        "points": np.stack([d.points for d in draws]),
+        "delta_t": np.stack([d.delta_t for d in draws]).astype(np.float32),
+        "delta_q": np.stack([d.delta_q for d in draws]).astype(np.float32),
+        "cam_pose": np.stack([d.cam_pose for d in draws]),
+        "obj_pose": np.stack([d.obj_pose for d in draws]),
+        "p_cam_obj": np.stack([d.p_cam_obj for d in draws]),
+        "object_index": np.array([d.object_index for d in draws], dtype=np.int32),
+        "sample_seed": np.asarray(task["indices"], dtype=np.int64),
+    }
+    for name, arr in cols.items():
+        if not np.all(np.isfinite(arr)):  # never write NaN/inf (checked per draw as well)
+            raise MvpError(f"samples: non-finite values in {name} of shard {lo}:{hi}")
+        g[name][lo:hi] = arr
+    rejected: Counter = Counter()
+    per_object: Counter = Counter()
+    for d in draws:
+        rejected.update(d.rejected)
+        per_object[task["object_ids"][d.object_index]] += 1
+    return {"rejected": dict(rejected), "per_object": dict(per_object), "n": len(draws)}
+
+
+def generate_samples(
+    params: Params,
+    optima: dict[str, Any],
+    out: Path,
+    summary_path: Path,
+    compute: ComputeConfig,
+) -> dict[str, Any]:
+    """Write ``data/samples.zarr`` and its JSON summary; returns the summary."""
+    from pipeline.io import atomic_dir, write_json
+    from pipeline.parallel import map_items
+    from pipeline.sim.camera import Intrinsics
+    from pipeline.sim.catalog import build_catalog
+
+    catalog = build_catalog(params.objects)
+    similar = [o.object_id for o in catalog if o.group == "similar"]
+    usable, excluded = usable_objects(optima, similar)
+    if not usable:
+        raise MvpError(
+            f"samples: no similar object has a usable optimum ({excluded}); fix the score/optimum "
+            "stages first"
+        )
+    splits = split_indices(params)
+    with atomic_dir(out) as tmp:
+        create_store(tmp, params, usable, Intrinsics.from_config(params.camera).as_dict())
+        tasks = []
+        size = params.samples.shard_size
+        for split, idx in splits.items():
+            for lo in range(0, len(idx), size):
+                tasks.append(
+                    {
+                        "params": params,
+                        "object_ids": usable,
+                        "optima": {k: optima[k] for k in usable},
+                        "path": str(tmp),
+                        "split": split,
+                        "indices": idx[lo : lo + size].tolist(),
+                        "lo": lo,
+                        "hi": lo + len(idx[lo : lo + size]),
+                    }
+                )
+        results = map_items(_write_shard, tasks, compute, desc="samples (shards)")
+    rejected: Counter = Counter()
+    per_object: Counter = Counter()
+    for r in results:
+        rejected.update(r["rejected"])
+        per_object.update(r["per_object"])
+    summary = {
+        "count": int(sum(r["n"] for r in results)),
+        "splits": {k: len(v) for k, v in splits.items()},
+        "per_object": dict(sorted(per_object.items())),
+        "rejected": dict(sorted(rejected.items())),
+        "excluded_objects": excluded,
+    }
+    write_json(summary_path, summary)
+    return summary

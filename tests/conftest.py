@@ -1,0 +1,74 @@
+"""Shared fixtures: tiny meshes written as OBJ text and a tiny params file."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+TINY_PROFILE = REPO / "profiles" / "tiny.yaml"
+
+
+def box_obj(half: tuple[float, float, float]) -> str:
+    """A closed box mesh as OBJ text (units as given)."""
+    hx, hy, hz = half
+    v = [(sx * hx, sy * hy, sz * hz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+    faces = [
+        (1, 3, 4, 2), (5, 6, 8, 7), (1, 2, 6, 5), (3, 7, 8, 4), (1, 5, 7, 3), (2, 4, 8, 6),
+    ]
+    lines = [f"v {x} {y} {z}" for x, y, z in v]
+    for a, b, c, d in faces:
+        lines += [f"f {a} {b} {c}", f"f {a} {c} {d}"]
+    return "\n".join(lines) + "\n"
+
+
+def prism_obj(radius: float, half_h: float, n: int = 12) -> str:
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    lines = [f"v {radius * np.cos(a)} {radius * np.sin(a)} {-half_h}" for a in ang]
+    lines += [f"v {radius * np.cos(a)} {radius * np.sin(a)} {half_h}" for a in ang]
+    for i in range(n):
+        j = (i + 1) % n
+        lines += [f"f {i + 1} {j + 1} {j + n + 1}", f"f {i + 1} {j + n + 1} {i + n + 1}"]
+    for i in range(1, n - 1):
+        lines += [f"f 1 {i + 2} {i + 1}", f"f {n + 1} {n + i + 1} {n + i + 2}"]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture
+def mesh_dir(tmp_path: Path) -> Path:
+    """Four small meshes in centimetres (mesh_scale 0.01): 3 similar + 1 novel."""
+    d = tmp_path / "meshes"
+    d.mkdir()
+    (d / "box_a.obj").write_text(box_obj((2.5, 2.5, 5.0)))
+    (d / "box_b.obj").write_text(box_obj((4.0, 2.0, 2.5)))
+    (d / "prism.obj").write_text(prism_obj(2.5, 4.0))
+    (d / "box_c.obj").write_text(box_obj((2.0, 3.0, 3.0)))
+    return d
+
+
+def tiny_params(mesh_dir: Path, **overrides) -> dict:
+    raw = yaml.safe_load(TINY_PROFILE.read_text())
+    raw["objects"]["mesh_dir"] = str(mesh_dir)
+    for dotted, value in overrides.items():
+        sec, key = dotted.split("__")
+        raw.setdefault(sec, {})[key] = value
+    return raw
+
+
+@pytest.fixture
+def params_file(tmp_path: Path, mesh_dir: Path):
+    """Factory: write a tiny params.yaml (overrides as section__key=value) and return its path."""
+
+    def make(**overrides) -> Path:
+        p = tmp_path / "params.yaml"
+        p.write_text(yaml.safe_dump(tiny_params(mesh_dir, **overrides)))
+        return p
+
+    return make

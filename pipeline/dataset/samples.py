@@ -5,7 +5,7 @@ whose optimum is usable, its pose in the compartment (position jitter, yaw withi
 ``samples.yaw_deg`` of the canonical resting pose, a scale level), optional distractors, lighting
 and colours (RGB only), and an initial admissible camera facing the object with small random
 orientation offsets.  The rendered target mask and masked cloud are preprocessed exactly as at
-inference (:func:`pipeline.inference.preprocess_observation`), and the label is paper Eq. 2 with
+inference (:func:`pipeline.dataset.preprocess.preprocess_observation`), and the label is paper Eq. 2 with
 t_best from Eq. 1.  A draw is rejected (and counted) when t_best leaves the admissible region,
 the target is out of view or its mask is empty; then the next attempt is drawn.
 
@@ -153,7 +153,7 @@ def draw_sample(
     params: Params, pool: Pool, optima: dict[str, Any], index: int
 ) -> Draw:
     """The sample at global ``index``: redraws until accepted (at most samples.max_draws)."""
-    from pipeline.inference import preprocess_observation
+    from pipeline.dataset.preprocess import preprocess_observation
     from pipeline.sim.camera import Intrinsics, backproject
     from pipeline.sim.layout import Layout
     from pipeline.views import admissible, camera_poses, perturb_orientation, sample_positions

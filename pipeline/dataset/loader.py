@@ -1,0 +1,168 @@
+"""Streaming torch dataset over one split of ``data/samples.zarr`` (layout: ``schema.py``).
+
+Reads whole shards at a time (a single-sample read of a sharded array costs a shard-index read
+per chunk), shuffles within a bounded buffer, and is safe with DataLoader worker processes: every
+worker sees the same seeded shard permutation for the epoch and takes a disjoint, strided subset.
+Order depends only on (seed, epoch, num_workers), never on timing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import zarr
+from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+
+from pipeline.dataset.schema import SAMPLE_ARRAYS, SPLITS
+from pipeline.errors import MvpError
+
+MODEL_ARRAYS = ("mask", "points", "delta_t", "delta_q")
+
+
+@dataclass(frozen=True)
+class StoreInfo:
+    """Root attributes the model needs, and the split sizes."""
+
+    n_points: int
+    mask_size: int
+    shard_size: int
+    sizes: dict[str, int]
+
+
+def open_store(path: Path | str) -> tuple[zarr.Group, StoreInfo]:
+    """Open ``samples.zarr`` read-only and check its layout; MvpError naming what is wrong."""
+    path = Path(path)
+    if not path.exists():
+        raise MvpError(f"{path}: no samples store; run `dvc repro samples` (or pass --samples)")
+    try:
+        root = zarr.open_group(path, mode="r")
+    except Exception as err:  # zarr raises several types for a non-store folder
+        raise MvpError(f"{path}: not a Zarr group ({err}); rebuild it with `dvc repro samples`") from None
+    attrs = dict(root.attrs)
+    for key in ("n_points", "mask_size", "shard_size"):
+        if key not in attrs:
+            raise MvpError(f"{path}: root attribute {key!r} missing; rebuild with `dvc repro samples`")
+    n_points, mask_size = int(attrs["n_points"]), int(attrs["mask_size"])
+    sizes = {}
+    for split in SPLITS:
+        if split not in root:
+            raise MvpError(f"{path}: group {split!r} missing; rebuild with `dvc repro samples`")
+        grp = root[split]
+        missing = [a for a in SAMPLE_ARRAYS if a not in grp]
+        if missing:
+            raise MvpError(f"{path}/{split}: arrays {missing} missing; rebuild with `dvc repro samples`")
+        n = grp["points"].shape[0]
+        expect = {"mask": (n, mask_size, mask_size), "points": (n, n_points, 3)}
+        expect |= {"delta_t": (n, 3), "delta_q": (n, 4)}
+        for name, shape in expect.items():
+            if tuple(grp[name].shape) != shape:
+                raise MvpError(
+                    f"{path}/{split}/{name}: shape {tuple(grp[name].shape)}, expected {shape} "
+                    "from the root attributes n_points/mask_size; rebuild with `dvc repro samples`"
+                )
+        sizes[split] = n
+    if sizes["train"] == 0:
+        raise MvpError(f"{path}/train: empty; raise samples.count or lower samples.test_fraction")
+    return root, StoreInfo(n_points, mask_size, int(attrs["shard_size"]), sizes)
+
+
+def read_arrays(path: Path | str, split: str, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Whole arrays of one split (for the small per-sample arrays: poses, labels)."""
+    root, _ = open_store(path)
+    return {n: np.asarray(root[split][n][:]) for n in names}
+
+
+def shard_ranges(n: int, shard_size: int) -> list[tuple[int, int]]:
+    return [(s, min(s + shard_size, n)) for s in range(0, n, shard_size)]
+
+
+class SamplesDataset(IterableDataset):
+    """Yields one sample at a time as a dict of tensors.
+
+    ``mask`` (1, M, M) float32 in {0, 1}; ``points`` (P, 3) float32 camera frame, metres;
+    ``delta_t`` (3,) float32; ``delta_q`` (4,) float32 w-x-y-z; ``index`` int64 row in the split.
+
+    Args:
+        shuffle: permute shards per epoch and shuffle samples inside a buffer of ``buffer`` items.
+        seed: the run's seed; the epoch (:meth:`set_epoch`) and worker id key the generators.
+    """
+
+    def __init__(
+        self, path: Path | str, split: str, *, shuffle: bool, buffer: int = 1024, seed: int = 0
+    ) -> None:
+        super().__init__()
+        if split not in SPLITS:
+            raise MvpError(f"split {split!r}: use one of {SPLITS}")
+        _, self.info = open_store(path)
+        self.path, self.split = Path(path), split
+        self.shuffle, self.buffer, self.seed = shuffle, max(1, buffer), seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return self.info.sizes[self.split]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Call before each epoch (before creating the iterator: workers copy the dataset)."""
+        self.epoch = epoch
+
+    def _my_shards(self) -> tuple[list[tuple[int, int]], int]:
+        shards = shard_ranges(len(self), self.info.shard_size)
+        if self.shuffle:
+            perm = np.random.default_rng([self.seed, self.epoch]).permutation(len(shards))
+            shards = [shards[i] for i in perm]
+        w = get_worker_info()
+        if w is None:
+            return shards, 0
+        return shards[w.id :: w.num_workers], w.id + 1
+
+    def _read(self, shards: list[tuple[int, int]]) -> Iterator[dict[str, torch.Tensor]]:
+        grp = zarr.open_group(self.path, mode="r")[self.split]
+        arrays = {n: grp[n] for n in MODEL_ARRAYS}
+        for s0, s1 in shards:
+            block = {n: np.asarray(a[s0:s1]) for n, a in arrays.items()}  # one read per shard
+            mask = torch.from_numpy(block["mask"].astype(np.float32)).unsqueeze(1)
+            points = torch.from_numpy(block["points"].astype(np.float32, copy=False))
+            dt = torch.from_numpy(block["delta_t"].astype(np.float32, copy=False))
+            dq = torch.from_numpy(block["delta_q"].astype(np.float32, copy=False))
+            for i in range(s1 - s0):
+                yield {
+                    "mask": mask[i],
+                    "points": points[i],
+                    "delta_t": dt[i],
+                    "delta_q": dq[i],
+                    "index": torch.tensor(s0 + i, dtype=torch.long),
+                }
+
+    def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
+        shards, worker_key = self._my_shards()
+        items = self._read(shards)
+        if not self.shuffle:
+            yield from items
+            return
+        rng = np.random.default_rng([self.seed, self.epoch, worker_key])
+        buf: list[dict[str, torch.Tensor]] = []
+        for item in items:
+            if len(buf) < self.buffer:
+                buf.append(item)
+                continue
+            j = int(rng.integers(len(buf)))
+            buf[j], item = item, buf[j]
+            yield item
+        for j in rng.permutation(len(buf)):
+            yield buf[j]
+
+
+def make_loader(
+    dataset: SamplesDataset, batch_size: int, num_workers: int = 0
+) -> DataLoader:
+    """Batches of :class:`SamplesDataset` items (dict of stacked tensors)."""
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        num_workers=num_workers,
+        persistent_workers=False,
+    )

@@ -6,6 +6,7 @@ objects:
   mesh_scale: 1.0
   default_extent_m: 0.075
   max_grasp_width_m: 0.07
+  min_height_m: 0.035
   n_similar: 65
   n_novel: 18
   density_kg_m3: 400.0

@@ -48,6 +48,9 @@ class ObjectsConfig(_Section):
     max_grasp_width_m: float = Field(
         0.07, gt=0, description="default catalog: keep meshes whose smallest extent is below this"
     )
+    min_height_m: float = Field(
+        0.035, ge=0, description="default catalog: keep meshes standing at least this tall"
+    )
     n_similar: int = Field(65, ge=1)
     n_novel: int = Field(18, ge=0)
     density_kg_m3: float = Field(400.0, gt=0)

@@ -131,8 +131,8 @@ def split_observation(
 
 
 def canonical_pose(obj: CatalogObject, scene: SceneConfig, camera: CameraConfig) -> np.ndarray:
-    """The object's resting pose (7,) in the compartment: dropped from its mesh orientation and
-    settled in physics (deterministic), then placed at the nominal spot with the settled
+    """The object's resting pose (7,) in the compartment: dropped in its most upright stable
+    orientation (:func:`pipeline.sim.catalog.stable_rest`) and settled in physics (deterministic), then placed at the nominal spot with the settled
     orientation.  Render, samples and evaluate all start from this pose."""
     import mujoco
 
@@ -141,7 +141,7 @@ def canonical_pose(obj: CatalogObject, scene: SceneConfig, camera: CameraConfig)
     from pipeline.sim.scene import Placement, build_spec, rest_height
 
     lay = Layout.from_config(scene)
-    q0 = np.array([1.0, 0.0, 0.0, 0.0])
+    q0 = obj.rest_quat
     x, y = lay.object_xy()
     pos = np.array([x, y, lay.table_z + rest_height(obj, q0) + 0.002])
     model = build_spec(scene, camera, [Placement(obj, pos, q0)]).compile()

@@ -36,30 +36,28 @@ def box_arrays(openings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c0 + a * (c1 - c0), h0 + a * (h1 - h0)
 
 
-def to_grasp_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """points (P, 3) in frame F, poses (G, 4, 4) grasp in F -> (G, P, 3) in each grasp frame."""
-    R = poses[:, :3, :3].astype(np.float32)  # (G, 3, 3)
-    t = poses[:, :3, 3].astype(np.float32)  # (G, 3)
-    pts = np.asarray(points, dtype=np.float32)
-    # local = Rᵀ (p - t)  ->  p Rᵀᵀ - t R = p @ R - (t @ R)
-    return np.einsum("pk,gkj->gpj", pts, R) - np.einsum("gk,gkj->gj", t, R)[:, None, :]
-
-
 def points_in_boxes(
-    local: np.ndarray, centres: np.ndarray, halves: np.ndarray, margin: float = 0.0
+    points: np.ndarray, poses: np.ndarray, centres: np.ndarray, halves: np.ndarray
 ) -> np.ndarray:
-    """Which grasps have any point inside any of their boxes.
+    """Which grasps have any of the points inside any of their boxes.
 
-    local: (G, P, 3) points in each grasp frame; centres, halves: (G, B, 3) boxes in the grasp
-    frame; margin (m) grows every box.  Returns (G,) bool.
+    points: (P, 3) in frame F; poses: (G, 4, 4) grasp frames in F; centres, halves: (G, B, 3)
+    boxes in each grasp frame.  Returns (G,) bool.  float32, one batched matmul for the
+    (G, 3, P) local coordinates, then three comparisons per box on contiguous (G, P) slabs.
     """
-    G = local.shape[0]
-    if local.shape[1] == 0 or G == 0:
+    G, P = len(poses), len(points)
+    if G == 0 or P == 0:
         return np.zeros(G, dtype=bool)
+    Rt = np.transpose(poses[:, :3, :3], (0, 2, 1)).astype(np.float32)  # (G, 3, 3) grasp <- F
+    t = poses[:, :3, 3].astype(np.float32)
+    local = Rt @ np.asarray(points, dtype=np.float32).T[None] - (Rt @ t[:, :, None])  # (G,3,P)
+    c = centres.astype(np.float32)
+    h = halves.astype(np.float32)
     hit = np.zeros(G, dtype=bool)
-    for b in range(centres.shape[1]):  # B = 3 boxes: a loop over boxes, not points
-        d = np.abs(local - centres[:, None, b, :].astype(np.float32))  # (G, P, 3)
-        inside = np.all(d <= (halves[:, None, b, :] + margin).astype(np.float32), axis=-1)
+    for b in range(centres.shape[1]):  # B boxes: a loop over boxes, not points
+        inside = np.abs(local[:, 0] - c[:, b, 0:1]) <= h[:, b, 0:1]  # (G, P)
+        inside &= np.abs(local[:, 1] - c[:, b, 1:2]) <= h[:, b, 1:2]
+        inside &= np.abs(local[:, 2] - c[:, b, 2:3]) <= h[:, b, 2:3]
         hit |= inside.any(axis=1)
     return hit
 

@@ -17,6 +17,7 @@ mostly convex-ish, so the hull is the better trade here.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,8 @@ class CatalogObject:
     volume_m3: float
     mass_kg: float
     friction: float
+    rest_quat: np.ndarray  # (4,) w-x-y-z: the chosen stable resting orientation (upright)
+    rest_height: float  # height of the hull resting in that orientation, metres
 
 
 def default_mesh_root() -> Path:
@@ -118,6 +121,54 @@ def _hull(points: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray, float
     return verts, faces, float(hull.volume)
 
 
+def stable_rest(verts: np.ndarray, faces: np.ndarray, min_margin: float = 0.004):
+    """The most upright quasi-static resting pose of a convex hull.
+
+    For every hull facet plane (coplanar triangles merged), the hull rests stably on it when
+    the centroid projects inside the support polygon.  Among stable facets whose margin (distance
+    of the projected centroid to the polygon's edge) is at least ``min_margin``, the one giving
+    the tallest object wins ("resting upright", so side views see a graspable extent); if none
+    has that margin, the most stable facet.  Returns (quat w-x-y-z turning the facet normal to
+    -z, resting height in metres).
+    """
+    from scipy.spatial import ConvexHull, QhullError
+    from scipy.spatial.transform import Rotation
+
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    com = verts.mean(axis=0)
+    best = None
+    for normal in np.unique(np.round(n, 3), axis=0):
+        normal = normal / np.linalg.norm(normal)
+        d = verts @ normal
+        on = verts[d > d.max() - 1e-4]  # support polygon's vertices
+        if len(on) < 3:
+            continue
+        # 2-D frame in the plane
+        u = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
+        u /= np.linalg.norm(u)
+        v = np.cross(normal, u)
+        poly = np.stack([on @ u, on @ v], axis=1)
+        try:
+            h2 = ConvexHull(poly)
+        except (QhullError, ValueError):
+            continue
+        pc = np.array([com @ u, com @ v])
+        # signed distances to each edge line (positive inside)
+        margin = float(np.min(-(h2.equations[:, :2] @ pc + h2.equations[:, 2])))
+        height = float(d.max() - d.min())
+        key = (margin >= min_margin, height if margin >= min_margin else margin)
+        if best is None or key > best[0]:
+            best = (key, normal, height)
+    if best is None:
+        return np.array([1.0, 0.0, 0.0, 0.0]), float(verts[:, 2].max() - verts[:, 2].min())
+    _, normal, height = best
+    rot, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [normal])
+    q = rot.as_quat(scalar_first=True)
+    return (q if q[0] >= 0 else -q), height
+
+
 def object_id(path: Path, scale: float) -> str:
     h = hashlib.sha256(path.read_bytes())
     h.update(repr(float(scale)).encode())
@@ -136,6 +187,7 @@ def make_object(
             f"must be {MIN_SIZE_M * 100:.0f}-{MAX_SIZE_M * 100:.0f} cm: fix objects.mesh_scale"
         )
     verts, faces, volume = _hull(v - (lo + hi) / 2, path)
+    rest_q, rest_h = stable_rest(verts, faces)
     lo_m, hi_m = cfg.mass_range_kg
     mass = float(np.clip(volume * cfg.density_kg_m3, lo_m, hi_m))
     return CatalogObject(
@@ -151,7 +203,17 @@ def make_object(
         volume_m3=volume,
         mass_kg=mass,
         friction=cfg.friction,
+        rest_quat=rest_q,
+        rest_height=rest_h,
     )
+
+
+def resting_extent(obj: CatalogObject) -> np.ndarray:
+    """(3,) world-axis extent of the hull in its resting orientation (x, y horizontal)."""
+    from scipy.spatial.transform import Rotation
+
+    v = Rotation.from_quat(obj.rest_quat, scalar_first=True).apply(obj.hull_vertices)
+    return v.max(axis=0) - v.min(axis=0)
 
 
 def split_counts(n: int, cfg: ObjectsConfig) -> tuple[int, int]:
@@ -162,7 +224,19 @@ def split_counts(n: int, cfg: ObjectsConfig) -> tuple[int, int]:
 
 
 def build_catalog(cfg: ObjectsConfig, repo_root: Path | str = ".") -> list[CatalogObject]:
-    """The ordered catalog, similar objects first.  Deterministic: no randomness, sorted files."""
+    """The ordered catalog, similar objects first.  Deterministic: no randomness, sorted files.
+
+    Memoised per process (every stage and worker asks for it; building the default one reads
+    and analyses ~200 meshes)."""
+    return list(_build_catalog(cfg, str(Path(repo_root).resolve())))
+
+
+@functools.lru_cache(maxsize=4)
+def _build_catalog(cfg: ObjectsConfig, repo_root: str) -> tuple[CatalogObject, ...]:
+    return tuple(_build_catalog_uncached(cfg, repo_root))
+
+
+def _build_catalog_uncached(cfg: ObjectsConfig, repo_root: str) -> list[CatalogObject]:
     root = mesh_root(cfg, repo_root)
     files = list_meshes(cfg, root)
     if not is_default_layout(root):
@@ -174,13 +248,21 @@ def build_catalog(cfg: ObjectsConfig, repo_root: Path | str = ".") -> list[Catal
     want = cfg.n_similar + cfg.n_novel
     out: list[CatalogObject] = []
     for p in files:
-        v = load_vertices(p)
+        try:
+            v = load_vertices(p)
+        except MvpError:
+            continue  # a few bundled meshes hold no triangles (e.g. 168.obj): not candidates
         ext = v.max(axis=0) - v.min(axis=0)
         scale = cfg.default_extent_m / float(ext.max())
         if ext.min() * scale >= cfg.max_grasp_width_m:
             continue
         group = "similar" if len(out) < cfg.n_similar else "novel"
-        out.append(make_object(p, f"{p.parent.name}/{p.name}", scale, group, cfg))
+        obj = make_object(p, f"{p.parent.name}/{p.name}", scale, group, cfg)
+        if obj.rest_height < cfg.min_height_m:
+            continue  # lies flat whichever way it rests: no side view can grasp it
+        if resting_extent(obj)[:2].min() >= cfg.max_grasp_width_m:
+            continue  # standing, too wide every horizontal way for the hand
+        out.append(obj)
         if len(out) == want:
             break
     if len(out) < want:

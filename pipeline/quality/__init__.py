@@ -1,0 +1,139 @@
+"""View-quality functions and their registry (paper §III-A-1: "the viewpoint quality evaluation
+function can be customized accordingly").
+
+A quality function scores one rendered view of one object::
+
+    def my_quality(view: ViewObservation, rng: np.random.Generator, cfg: ScoringConfig) -> np.ndarray:
+        '''Return (cfg.repeats,) float scores in [0, 1], one per repeat (finite, never NaN).'''
+
+``view`` holds that view's arrays (camera frame, metres, padding removed) and its object group's
+attributes (see :class:`ViewObservation`); ``rng`` is the view's own generator, keyed by
+(seed, "score", object id, view index), so results never depend on worker count; ``cfg`` is the
+``scoring`` params section.  A deterministic function returns the same value for every repeat.
+The score stage keeps the (K, R) raw scores and their mean over repeats per view.
+
+``scoring.quality`` names the function: a registered name (:data:`QUALITY`: ``grasp``, the
+default, and ``visible_surface``) or a dotted path ``package.module:function`` to a function with
+the signature above.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.config import ScoringConfig
+from pipeline.errors import MvpError
+from pipeline.geometry import quat_to_matrix
+
+QualityFn = Callable[["ViewObservation", np.random.Generator, ScoringConfig], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ViewObservation:
+    """One view of one object, as the render stage stored it (``pipeline.dataset.schema``).
+
+    object_id:    the object's group name in ``data/views/``
+    view:         view index k in [0, K)
+    obj_points:   (n, 3) float32 object cloud, OpenCV camera frame, metres (n = obj_count[k])
+    scene_points: (m, 3) float32 table/wall points near the object, camera frame
+    cam_pose:     (7,) float64 OpenCV camera frame in the world: xyz + quaternion w-x-y-z
+    attrs:        the object group's attributes (``intrinsics``, ``obj_pose``, ``table_z``,
+                  ``extent``, ``mesh``, ``scale``, ...)
+    mesh_root:    folder the ``mesh`` attribute is relative to, or None when not given
+    """
+
+    object_id: str
+    view: int
+    obj_points: np.ndarray
+    scene_points: np.ndarray
+    cam_pose: np.ndarray
+    attrs: Mapping[str, Any]
+    mesh_root: Path | None = None
+
+    def cam_rotation(self) -> np.ndarray:
+        """(3, 3) world <- camera rotation."""
+        return quat_to_matrix(np.asarray(self.cam_pose[3:], dtype=np.float64))
+
+    def table_plane(self) -> tuple[np.ndarray, float] | None:
+        """The table top z = ``table_z`` (world) as n.p + d = 0 in the camera frame, n up."""
+        if self.attrs.get("table_z") is None:
+            return None
+        R = self.cam_rotation()
+        n = R.T @ np.array([0.0, 0.0, 1.0])
+        p = R.T @ (np.array([0.0, 0.0, float(self.attrs["table_z"])]) - self.cam_pose[:3])
+        return n, float(-n @ p)
+
+    def intrinsics(self) -> tuple[float, float, float, float, int, int]:
+        """(fx, fy, cx, cy, width, height) from the ``intrinsics`` attribute (dict or list)."""
+        k = self.attrs.get("intrinsics")
+        if isinstance(k, Mapping):
+            k = [k.get(name) for name in ("fx", "fy", "cx", "cy", "width", "height")]
+        if k is None or len(k) != 6 or any(v is None for v in k):
+            raise MvpError(
+                f"data/views/{self.object_id}: attribute 'intrinsics' must hold fx fy cx cy "
+                "width height; re-run `mvp render`"
+            )
+        fx, fy, cx, cy, w, h = k
+        return float(fx), float(fy), float(cx), float(cy), int(w), int(h)
+
+
+def _grasp() -> QualityFn:
+    from pipeline.quality.grasp import grasp_quality
+
+    return grasp_quality
+
+
+def _visible_surface() -> QualityFn:
+    from pipeline.quality.visible_surface import visible_surface_quality
+
+    return visible_surface_quality
+
+
+QUALITY: dict[str, Callable[[], QualityFn]] = {
+    "grasp": _grasp,
+    "visible_surface": _visible_surface,
+}
+
+
+def get_quality(name: str) -> QualityFn:
+    """Resolve ``scoring.quality``: a name in :data:`QUALITY` or ``package.module:function``."""
+    if name in QUALITY:
+        return QUALITY[name]()
+    if ":" in name:
+        module_name, _, attr = name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as err:
+            raise MvpError(
+                f"scoring.quality={name!r}: cannot import module {module_name!r} ({err}); "
+                "make it importable (installed or on PYTHONPATH)"
+            ) from None
+        fn = getattr(module, attr, None)
+        if not callable(fn):
+            raise MvpError(
+                f"scoring.quality={name!r}: module {module_name!r} has no function {attr!r}"
+            )
+        return fn
+    raise MvpError(
+        f"scoring.quality={name!r} is not registered; use one of {sorted(QUALITY)} or a "
+        "dotted path 'package.module:function'"
+    )
+
+
+def check_scores(scores: Any, view: ViewObservation, cfg: ScoringConfig) -> np.ndarray:
+    """Validate a quality function's output: (repeats,) finite floats in [0, 1]."""
+    where = f"scoring.quality={cfg.quality!r} on object {view.object_id!r} view {view.view}"
+    arr = np.asarray(scores, dtype=np.float64)
+    if arr.shape != (cfg.repeats,):
+        raise MvpError(f"{where}: returned shape {arr.shape}, expected ({cfg.repeats},)")
+    if not np.all(np.isfinite(arr)):
+        raise MvpError(f"{where}: returned NaN/inf {arr.tolist()}; it must return finite scores")
+    if np.any(arr < 0) or np.any(arr > 1):
+        raise MvpError(f"{where}: returned {arr.tolist()}, outside [0, 1]")
+    return arr

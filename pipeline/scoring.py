@@ -1,0 +1,170 @@
+"""The score stage: every view of every object through the configured quality function.
+
+Reads ``data/views/`` (``pipeline.dataset.schema``); writes ``data/scores/``, a Zarr v3 group
+with one subgroup per object id holding
+
+==============  ============  ===========================================================
+``raw``         (K, R) f8     quality per view and repeat (R = ``scoring.repeats``)
+``aggregate``   (K,) f8       mean over repeats: the view's score (paper §III-A-1)
+==============  ============  ===========================================================
+
+Root attributes: ``object_ids``, ``quality``, ``repeats``, ``top_k``, ``seed``.  Each view draws
+from ``default_rng([seed, stable_int("score"), stable_int(object_id), k])``, so the bytes do not
+depend on the worker count or the scheduling order; no timestamps are stored.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+
+from pipeline.config import ComputeConfig, ScoringConfig
+from pipeline.dataset.schema import VIEW_ARRAYS
+from pipeline.errors import MvpError
+from pipeline.io import atomic_dir
+from pipeline.parallel import map_items
+from pipeline.quality import ViewObservation, check_scores, get_quality
+
+SCORE_ARRAYS = ("raw", "aggregate")
+
+
+def stable_int(text: str) -> int:
+    """A process-independent 32-bit integer for a string (Python's hash() is salted)."""
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
+
+
+def view_rng(seed: int, object_id: str, k: int) -> np.random.Generator:
+    """The generator of view k of an object: keyed by (seed, "score", object id, k)."""
+    return np.random.default_rng([seed, stable_int("score"), stable_int(object_id), k])
+
+
+def open_views(views_dir: Path | str) -> zarr.Group:
+    views_dir = Path(views_dir)
+    try:
+        return zarr.open_group(str(views_dir), mode="r")
+    except Exception as err:  # zarr raises several types for a missing/corrupt store
+        raise MvpError(
+            f"{views_dir}: not a readable Zarr views store ({type(err).__name__}); "
+            "run `mvp render` first or pass --views"
+        ) from None
+
+
+def object_ids(views: zarr.Group) -> list[str]:
+    return sorted(name for name, _ in views.groups())
+
+
+def load_object(group: zarr.Group, where: str) -> dict[str, Any]:
+    """All view arrays of one object group, validated (shapes, counts)."""
+    missing = [a for a in VIEW_ARRAYS if a not in group]
+    if missing:
+        raise MvpError(f"{where}: arrays {missing} missing; re-run `mvp render`")
+    data = {a: np.asarray(group[a][:]) for a in VIEW_ARRAYS}
+    K = data["cam_pose"].shape[0]
+    for a in VIEW_ARRAYS:
+        if data[a].shape[0] != K:
+            raise MvpError(f"{where}/{a}: {data[a].shape[0]} views, cam_pose has {K}")
+    for pts, cnt in (("obj_points", "obj_count"), ("scene_points", "scene_count")):
+        if np.any(data[cnt] < 0) or np.any(data[cnt] > data[pts].shape[1]):
+            raise MvpError(f"{where}/{cnt}: counts outside [0, {data[pts].shape[1]}]")
+    if not np.all(np.isfinite(data["cam_pose"])):
+        raise MvpError(f"{where}/cam_pose: NaN/inf camera poses; re-run `mvp render`")
+    data["attrs"] = dict(group.attrs)
+    return data
+
+
+def view_observation(
+    data: dict[str, Any], object_id: str, k: int, mesh_root: Path | None
+) -> ViewObservation:
+    n, m = int(data["obj_count"][k]), int(data["scene_count"][k])
+    return ViewObservation(
+        object_id=object_id,
+        view=k,
+        obj_points=data["obj_points"][k, :n].astype(np.float32),
+        scene_points=data["scene_points"][k, :m].astype(np.float32),
+        cam_pose=data["cam_pose"][k].astype(np.float64),
+        attrs=data["attrs"],
+        mesh_root=mesh_root,
+    )
+
+
+def score_object(
+    views_group_path: Path | str,
+    cfg: ScoringConfig,
+    seed: int,
+    mesh_root: Path | str | None = None,
+) -> dict[str, np.ndarray]:
+    """Score every view of one object group (``data/views/<object_id>``).
+
+    Returns ``raw`` (K, R) float64 and ``aggregate`` (K,) float64, both in [0, 1].
+    """
+    path = Path(views_group_path)
+    object_id = path.name
+    try:
+        group = zarr.open_group(str(path), mode="r")
+    except Exception as err:
+        raise MvpError(f"{path}: not a Zarr object group ({type(err).__name__})") from None
+    data = load_object(group, str(path))
+    quality = get_quality(cfg.quality)
+    root = Path(mesh_root) if mesh_root is not None else None
+    K = data["cam_pose"].shape[0]
+    raw = np.zeros((K, cfg.repeats))
+    for k in range(K):
+        view = view_observation(data, object_id, k, root)
+        raw[k] = check_scores(quality(view, view_rng(seed, object_id, k), cfg), view, cfg)
+    return {"raw": raw, "aggregate": raw.mean(axis=1)}
+
+
+def score_all(
+    views_dir: Path | str,
+    out_dir: Path | str,
+    cfg: ScoringConfig,
+    compute: ComputeConfig,
+    seed: int,
+    mesh_root: Path | str | None = None,
+    progress: bool = True,
+) -> list[str]:
+    """Score all objects of ``views_dir`` in parallel; write ``out_dir`` atomically.
+
+    Returns the object ids written.  The quality name is resolved up front, so a typo fails
+    before any worker starts.
+    """
+    get_quality(cfg.quality)
+    views = open_views(views_dir)
+    ids = object_ids(views)
+    if not ids:
+        raise MvpError(f"{views_dir}: holds no object groups; run `mvp render` first")
+    fn = functools.partial(score_object, cfg=cfg, seed=seed, mesh_root=mesh_root)
+    results = map_items(fn, [Path(views_dir) / i for i in ids], compute, "score", progress)
+    with atomic_dir(out_dir) as tmp:
+        root = zarr.open_group(str(tmp), mode="w")
+        root.attrs.update(
+            {
+                "object_ids": ids,
+                "quality": cfg.quality,
+                "repeats": cfg.repeats,
+                "top_k": cfg.top_k,
+                "seed": seed,
+            }
+        )
+        for object_id, res in zip(ids, results, strict=True):
+            g = root.create_group(object_id)
+            for name in SCORE_ARRAYS:
+                arr = res[name]
+                g.create_array(name, shape=arr.shape, dtype="f8", chunks=arr.shape)[...] = arr
+    return ids
+
+
+def read_scores(scores_dir: Path | str, object_id: str) -> dict[str, np.ndarray]:
+    """``raw`` (K, R) and ``aggregate`` (K,) of one object from ``data/scores/``."""
+    try:
+        g = zarr.open_group(str(Path(scores_dir) / object_id), mode="r")
+        return {name: np.asarray(g[name][:]) for name in SCORE_ARRAYS}
+    except (KeyError, FileNotFoundError, ValueError) as err:
+        raise MvpError(
+            f"{scores_dir}/{object_id}: no scores ({type(err).__name__}); run `mvp score` first"
+        ) from None

@@ -1,0 +1,41 @@
+"""``mvp optimum``: DBSCAN over the best views -> ``data/optima.json`` + ``plots/views/``."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from stages._common import ParamsOpt, clean_errors
+
+
+@clean_errors
+def optimum(
+    *,
+    views: Annotated[
+        Path, typer.Option("--views", help="views Zarr group from `mvp render`", exists=True)
+    ] = Path("data/views"),
+    scores: Annotated[
+        Path, typer.Option("--scores", help="scores Zarr group from `mvp score`", exists=True)
+    ] = Path("data/scores"),
+    optima: Annotated[
+        Path, typer.Option("--optima", help="output JSON: optimum per object id", dir_okay=False)
+    ] = Path("data/optima.json"),
+    plots: Annotated[
+        Path, typer.Option("--plots", help="output folder of per-object view-score figures")
+    ] = Path("plots/views"),
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Largest DBSCAN cluster of the optimum.top_m best views, in the object frame (Eq. 1)."""
+    from pipeline.config import load_params
+    from pipeline.optimum import run_optimum
+
+    p = load_params(params)
+    res = run_optimum(views, scores, optima, plots, p.optimum)
+    counts = Counter(r["status"] for r in res.values())
+    typer.echo(f"optimum: {len(res)} objects {dict(sorted(counts.items()))} -> {optima}")
+
+
+COMMAND = optimum

@@ -1,0 +1,49 @@
+"""``mvp score``: every view of every object through ``scoring.quality`` -> ``data/scores/``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from stages._common import ParamsOpt, clean_errors
+
+
+@clean_errors
+def score(
+    *,
+    views: Annotated[
+        Path, typer.Option("--views", help="views Zarr group from `mvp render`", exists=True)
+    ] = Path("data/views"),
+    scores: Annotated[
+        Path, typer.Option("--scores", help="output Zarr group (one subgroup per object)")
+    ] = Path("data/scores"),
+    params: ParamsOpt = Path("params.yaml"),
+    mesh_root: Annotated[
+        Path | None,
+        typer.Option("--mesh-root", help="catalog root of the meshes (default: objects.mesh_dir)"),
+    ] = None,
+    workers: Annotated[int | None, typer.Option(help="override compute.workers")] = None,
+    scheduler: Annotated[str | None, typer.Option(help="override compute.scheduler")] = None,
+) -> None:
+    """Score each view: scoring.repeats detections, top-k mean (paper §III-A-1)."""
+    from pipeline.config import load_params
+    from pipeline.scoring import score_all
+
+    p = load_params(params)
+    compute = p.compute.model_copy(
+        update={k: v for k, v in {"workers": workers, "scheduler": scheduler}.items() if v}
+    )
+    root = mesh_root
+    if root is None and p.scoring.quality == "visible_surface":
+        from pipeline.sim.catalog import mesh_root as catalog_root
+
+        root = catalog_root(p.objects)
+    ids = score_all(views, scores, p.scoring, compute, p.seed, root)
+    typer.echo(
+        f"score: {len(ids)} objects ({p.scoring.quality}, {p.scoring.repeats} repeats) -> {scores}"
+    )
+
+
+COMMAND = score

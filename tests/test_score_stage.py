@@ -1,0 +1,148 @@
+"""`mvp score` and `mvp optimum` end to end on a small synthetic views store."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+import zarr
+from typer.testing import CliRunner
+
+from pipeline.geometry import look_at, matrix_to_quat
+from stages.cli import app
+from tests.test_antipodal import HALF, raycast_box
+
+K, N = 6, 2048
+
+
+def write_views(root, object_ids=("boxa", "hidden")):
+    """Per object K views on a ring; 'hidden' is never visible (obj_count = 0)."""
+    g = zarr.open_group(str(root), mode="w")
+    obj_t = np.array([0.0, 0.0, 0.45])
+    for oid in object_ids:
+        og = g.create_group(oid)
+        cam = np.zeros((K, 7))
+        pts = np.zeros((K, N, 3), np.float32)
+        cnt = np.zeros(K, np.int32)
+        for k in range(K):
+            az = np.radians(-50 + 20 * k)
+            eye = obj_t + 0.45 * np.array([np.sin(az), -np.cos(az), 0.25])
+            R = look_at(eye, obj_t)  # world <- camera
+            cam[k] = np.concatenate([eye, matrix_to_quat(R)])
+            if oid == "hidden":
+                continue
+            c = R.T @ (obj_t - eye)
+            p = raycast_box(HALF, R.T, c)[:N]
+            pts[k, : len(p)], cnt[k] = p, len(p)
+        for name, arr in (
+            ("cam_pose", cam),
+            ("obj_points", pts),
+            ("obj_count", cnt),
+            ("scene_points", np.zeros((K, 16, 3), np.float32)),
+            ("scene_count", np.zeros(K, np.int32)),
+        ):
+            og.create_array(name, shape=arr.shape, dtype=arr.dtype, chunks=arr.shape)[...] = arr
+        og.attrs.update(
+            {
+                "object_id": oid,
+                "mesh": "box.obj",
+                "scale": 1.0,
+                "group": "similar",
+                "obj_pose": [*obj_t.tolist(), 1.0, 0.0, 0.0, 0.0],
+                "table_z": 0.0,
+                "intrinsics": {
+                    "fx": 450.0,
+                    "fy": 450.0,
+                    "cx": 159.5,
+                    "cy": 89.5,
+                    "width": 320,
+                    "height": 180,
+                },
+                "extent": [2 * h for h in HALF],
+            }
+        )
+    return root
+
+
+@pytest.fixture
+def workspace(tmp_path):
+    views = write_views(tmp_path / "views")
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        yaml.safe_dump(
+            {
+                "seed": 3,
+                "scoring": {"repeats": 2, "n_candidates": 64},
+                "optimum": {"top_m": 4, "min_samples": 2},
+                "compute": {"scheduler": "synchronous"},
+            }
+        )
+    )
+    return tmp_path, views, params
+
+
+def run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_score_then_optimum(workspace):
+    tmp, views, params = workspace
+    scores = tmp / "scores"
+    r = run("score", "--views", views, "--scores", scores, "--params", params)
+    assert r.exit_code == 0, r.output
+    g = zarr.open_group(str(scores), mode="r")
+    assert g.attrs["object_ids"] == ["boxa", "hidden"]
+    raw, agg = g["boxa/raw"][:], g["boxa/aggregate"][:]
+    assert raw.shape == (K, 2) and agg.shape == (K,)
+    np.testing.assert_allclose(agg, raw.mean(axis=1))
+    assert agg.max() > 0 and np.all((raw >= 0) & (raw <= 1))
+    np.testing.assert_array_equal(g["hidden/aggregate"][:], 0.0)
+
+    # same seed -> identical bytes
+    r2 = run("score", "--views", views, "--scores", tmp / "scores2", "--params", params)
+    assert r2.exit_code == 0
+    np.testing.assert_array_equal(
+        zarr.open_group(str(tmp / "scores2"), mode="r")["boxa/raw"][:], raw
+    )
+
+    optima, plots = tmp / "optima.json", tmp / "plots"
+    r = run(
+        "optimum",
+        "--views",
+        views,
+        "--scores",
+        scores,
+        "--optima",
+        optima,
+        "--plots",
+        plots,
+        "--params",
+        params,
+    )
+    assert r.exit_code == 0, r.output
+    res = json.loads(optima.read_text())
+    assert res["hidden"]["status"] == "failed" and res["hidden"]["position"] is None
+    assert "never visible" in res["hidden"]["reason"]
+    assert res["boxa"]["status"] in ("ok", "fallback")
+    assert np.all(np.isfinite(res["boxa"]["position"]))
+    assert sorted(p.name for p in plots.iterdir()) == ["boxa.png", "hidden.png"]
+
+
+def test_unknown_quality_is_a_clear_error(workspace):
+    tmp, views, params = workspace
+    raw = yaml.safe_load(params.read_text())
+    raw["scoring"]["quality"] = "graps"
+    params.write_text(yaml.safe_dump(raw))
+    r = run("score", "--views", views, "--scores", tmp / "s", "--params", params)
+    assert r.exit_code == 2
+    assert "graps" in r.output and "grasp" in r.output and "visible_surface" in r.output
+    assert not (tmp / "s").exists()
+
+
+def test_missing_views_store(workspace):
+    tmp, _, params = workspace
+    (tmp / "empty").mkdir()
+    r = run("score", "--views", tmp / "empty", "--scores", tmp / "s", "--params", params)
+    assert r.exit_code == 2 and "mvp render" in r.output

@@ -17,7 +17,7 @@ repro: $(STAMP)
 	dvc repro
 
 paper: $(STAMP)  ## the paper's profile (1500 views, 17k samples, 100 epochs, 1280x720)
-	dvc exp run $(foreach kv,$(shell python scripts/profile_args.py profiles/paper.yaml),-S '$(kv)')
+	python scripts/profile_args.py profiles/paper.yaml | xargs -d '\n' dvc exp run
 
 test: $(STAMP)
 	pytest -q

@@ -61,7 +61,9 @@ def bare_loop(params, obj, n_views: int) -> float:
 def main() -> None:
     params = load_params("params.yaml")
     n_views = 256
-    params = params.model_copy(update={"render": params.render.model_copy(update={"n_views": n_views})})
+    params = params.model_copy(
+        update={"render": params.render.model_copy(update={"n_views": n_views})}
+    )
     catalog = build_catalog(params.objects)
     obj = catalog[0]
     bare = np.median([bare_loop(params, obj, n_views) for _ in range(3)])

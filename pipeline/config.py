@@ -11,8 +11,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pipeline.errors import MvpError
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from pipeline.errors import MvpError
 
 
 class ConfigError(MvpError, ValueError):
@@ -28,7 +29,9 @@ Range = tuple[float, float]
 
 def _check_range(name: str, r: Range, lo: float | None = None, hi: float | None = None) -> None:
     if not r[0] <= r[1]:
-        raise ValueError(f"{name}: lower bound {r[0]} exceeds upper bound {r[1]}; write [low, high]")
+        raise ValueError(
+            f"{name}: lower bound {r[0]} exceeds upper bound {r[1]}; write [low, high]"
+        )
     if lo is not None and r[0] < lo:
         raise ValueError(f"{name}: {r[0]} is below the allowed minimum {lo}")
     if hi is not None and r[1] > hi:
@@ -115,7 +118,9 @@ class ViewsConfig(_Section):
 
 class RenderConfig(_Section):
     n_views: int = Field(128, ge=1, description="candidate viewpoints per object (paper 1500)")
-    n_points: int = Field(2048, ge=16, description="fixed size of each stored per-view object cloud")
+    n_points: int = Field(
+        2048, ge=16, description="fixed size of each stored per-view object cloud"
+    )
     scene_points: int = Field(2048, ge=16, description="fixed size of each stored scene cloud")
     scene_radius_m: float = Field(0.15, gt=0, description="keep scene points this near the object")
     scene_voxel_m: float = Field(0.006, gt=0)

@@ -88,9 +88,7 @@ def camera_poses(positions: np.ndarray, center: np.ndarray) -> np.ndarray:
     return np.concatenate([positions, matrix_to_quat(R)], axis=-1)
 
 
-def perturb_orientation(
-    quat: np.ndarray, max_deg: float, rng: np.random.Generator
-) -> np.ndarray:
+def perturb_orientation(quat: np.ndarray, max_deg: float, rng: np.random.Generator) -> np.ndarray:
     """Random minor orientation offset (paper: "random minor offsets"), at most ``max_deg``."""
     from scipy.spatial.transform import Rotation
 

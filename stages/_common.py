@@ -14,9 +14,7 @@ from pipeline.errors import MvpError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-ParamsOpt = Annotated[
-    Path, typer.Option("--params", help="params file (YAML)", dir_okay=False)
-]
+ParamsOpt = Annotated[Path, typer.Option("--params", help="params file (YAML)", dir_okay=False)]
 
 
 def clean_errors(fn: F) -> F:
@@ -31,3 +29,18 @@ def clean_errors(fn: F) -> F:
             sys.exit(2)
 
     return wrapper  # type: ignore[return-value]
+
+
+WorkersOpt = Annotated[int | None, typer.Option(help="override compute.workers")]
+SchedulerOpt = Annotated[
+    str | None,
+    typer.Option(help="override compute.scheduler: local | synchronous | tcp://host:port"),
+]
+
+
+def compute_of(params: Any, workers: int | None, scheduler: str | None) -> Any:
+    """``params.compute`` with the command-line overrides applied (validated)."""
+    from pipeline.config import ComputeConfig
+
+    update = {k: v for k, v in {"workers": workers, "scheduler": scheduler}.items() if v}
+    return ComputeConfig.model_validate({**params.compute.model_dump(), **update})

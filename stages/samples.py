@@ -7,18 +7,24 @@ from typing import Annotated
 
 import typer
 
-from stages._common import ParamsOpt, clean_errors
+from stages._common import ParamsOpt, SchedulerOpt, WorkersOpt, clean_errors, compute_of
 
 
 @clean_errors
 def samples(
     *,
-    optima: Annotated[Path, typer.Option(help="optima JSON from `mvp optimum`", exists=True, dir_okay=False)] = Path("data/optima.json"),
-    out: Annotated[Path, typer.Option(help="output Zarr store (train/ and test/ groups)")] = Path("data/samples.zarr"),
-    summary: Annotated[Path, typer.Option(help="JSON summary: counts per object, rejections")] = Path("metrics/samples.json"),
+    optima: Annotated[
+        Path, typer.Option(help="optima JSON from `mvp optimum`", exists=True, dir_okay=False)
+    ] = Path("data/optima.json"),
+    out: Annotated[Path, typer.Option(help="output Zarr store (train/ and test/ groups)")] = Path(
+        "data/samples.zarr"
+    ),
+    summary: Annotated[
+        Path, typer.Option(help="JSON summary: counts per object, rejections")
+    ] = Path("metrics/samples.json"),
     params: ParamsOpt = Path("params.yaml"),
-    workers: Annotated[int | None, typer.Option(help="override compute.workers")] = None,
-    scheduler: Annotated[str | None, typer.Option(help="override compute.scheduler")] = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
 ) -> None:
     """Randomise object pose/scale and the initial camera; label with paper Eq. 1-2."""
     from pipeline.config import load_params
@@ -27,9 +33,7 @@ def samples(
     from pipeline.io import read_json
 
     p = load_params(params)
-    compute = p.compute.model_copy(
-        update={k: v for k, v in {"workers": workers, "scheduler": scheduler}.items() if v}
-    )
+    compute = compute_of(p, workers, scheduler)
     try:
         opt = read_json(optima)
     except ValueError as err:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages._common import ParamsOpt, clean_errors
+from stages._common import ParamsOpt, SchedulerOpt, WorkersOpt, clean_errors, compute_of
 
 
 @clean_errors
@@ -24,19 +24,17 @@ def score(
         Path | None,
         typer.Option("--mesh-root", help="catalog root of the meshes (default: objects.mesh_dir)"),
     ] = None,
-    workers: Annotated[int | None, typer.Option(help="override compute.workers")] = None,
-    scheduler: Annotated[str | None, typer.Option(help="override compute.scheduler")] = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
 ) -> None:
     """Score each view: scoring.repeats detections, top-k mean (paper §III-A-1)."""
     from pipeline.config import load_params
     from pipeline.scoring import score_all
 
     p = load_params(params)
-    compute = p.compute.model_copy(
-        update={k: v for k, v in {"workers": workers, "scheduler": scheduler}.items() if v}
-    )
+    compute = compute_of(p, workers, scheduler)
     root = mesh_root
-    if root is None and p.scoring.quality == "visible_surface":
+    if root is None:  # quality functions that read meshes find them here
         from pipeline.sim.catalog import mesh_root as catalog_root
 
         root = catalog_root(p.objects)

@@ -21,7 +21,12 @@ def box_obj(half: tuple[float, float, float]) -> str:
     hx, hy, hz = half
     v = [(sx * hx, sy * hy, sz * hz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
     faces = [
-        (1, 3, 4, 2), (5, 6, 8, 7), (1, 2, 6, 5), (3, 7, 8, 4), (1, 5, 7, 3), (2, 4, 8, 6),
+        (1, 3, 4, 2),
+        (5, 6, 8, 7),
+        (1, 2, 6, 5),
+        (3, 7, 8, 4),
+        (1, 5, 7, 3),
+        (2, 4, 8, 6),
     ]
     lines = [f"v {x} {y} {z}" for x, y, z in v]
     for a, b, c, d in faces:

@@ -68,7 +68,9 @@ def test_render_two_objects_end_to_end(tmp_path, mesh_dir, params_file):
     out2 = tmp_path / "views2"
     assert _render(params, out2).exit_code == 0
     for oid in ids:
-        np.testing.assert_array_equal(root[oid]["obj_points"][:], zarr.open_group(str(out2))[oid]["obj_points"][:])
+        np.testing.assert_array_equal(
+            root[oid]["obj_points"][:], zarr.open_group(str(out2))[oid]["obj_points"][:]
+        )
 
 
 def _bad(tmp_path: Path, params: Path, match: str) -> None:

@@ -55,7 +55,9 @@ def test_label_round_trip_and_layout(tmp_path, params_file):
     dts, dqs, p = g["delta_t"][:], g["delta_q"][:], g["p_cam_obj"][:]
     for k in range(n_train):
         t_best = objs[k, :3] + quat_to_matrix(objs[k, 3:]) @ p[k]
-        t_new, q_new = apply_delta(cams[k, :3], cams[k, 3:], dts[k].astype(np.float64), dqs[k].astype(np.float64))
+        t_new, q_new = apply_delta(
+            cams[k, :3], cams[k, 3:], dts[k].astype(np.float64), dqs[k].astype(np.float64)
+        )
         assert np.linalg.norm(t_new - t_best) < 1e-5 * 10  # float32 storage of Δt
         q_t = target_orientation(t_best, objs[k, :3])
         assert quat_angle(q_new, q_t) < 1e-5 * 10
@@ -96,7 +98,13 @@ def test_no_usable_object_is_an_error(tmp_path, params_file):
     cat = build_catalog(params.objects)
     optima = {o.object_id: {"status": "failed", "reason": "x"} for o in cat}
     with pytest.raises(MvpError, match="no similar object"):
-        generate_samples(params, optima, tmp_path / "c.zarr", tmp_path / "c.json", ComputeConfig(scheduler="synchronous"))
+        generate_samples(
+            params,
+            optima,
+            tmp_path / "c.zarr",
+            tmp_path / "c.json",
+            ComputeConfig(scheduler="synchronous"),
+        )
     assert not (tmp_path / "c.zarr").exists()
 
 
@@ -105,7 +113,13 @@ def test_inadmissible_optimum_counted(tmp_path, params_file):
     cat = build_catalog(params.objects)
     behind = {o.object_id: {"position": [0.0, 0.4, 0.1], "status": "ok"} for o in cat}
     with pytest.raises(MvpError, match="optimum_inadmissible"):
-        generate_samples(params, behind, tmp_path / "d.zarr", tmp_path / "d.json", ComputeConfig(scheduler="synchronous"))
+        generate_samples(
+            params,
+            behind,
+            tmp_path / "d.zarr",
+            tmp_path / "d.json",
+            ComputeConfig(scheduler="synchronous"),
+        )
 
 
 @pytest.mark.slow

@@ -41,11 +41,15 @@ def open_store(path: Path | str) -> tuple[zarr.Group, StoreInfo]:
     try:
         root = zarr.open_group(path, mode="r")
     except Exception as err:  # zarr raises several types for a non-store folder
-        raise MvpError(f"{path}: not a Zarr group ({err}); rebuild it with `dvc repro samples`") from None
+        raise MvpError(
+            f"{path}: not a Zarr group ({err}); rebuild it with `dvc repro samples`"
+        ) from None
     attrs = dict(root.attrs)
     for key in ("n_points", "mask_size", "shard_size"):
         if key not in attrs:
-            raise MvpError(f"{path}: root attribute {key!r} missing; rebuild with `dvc repro samples`")
+            raise MvpError(
+                f"{path}: root attribute {key!r} missing; rebuild with `dvc repro samples`"
+            )
     n_points, mask_size = int(attrs["n_points"]), int(attrs["mask_size"])
     sizes = {}
     for split in SPLITS:
@@ -54,7 +58,9 @@ def open_store(path: Path | str) -> tuple[zarr.Group, StoreInfo]:
         grp = root[split]
         missing = [a for a in SAMPLE_ARRAYS if a not in grp]
         if missing:
-            raise MvpError(f"{path}/{split}: arrays {missing} missing; rebuild with `dvc repro samples`")
+            raise MvpError(
+                f"{path}/{split}: arrays {missing} missing; rebuild with `dvc repro samples`"
+            )
         n = grp["points"].shape[0]
         expect = {"mask": (n, mask_size, mask_size), "points": (n, n_points, 3)}
         expect |= {"delta_t": (n, 3), "delta_q": (n, 4)}
@@ -156,9 +162,7 @@ class SamplesDataset(IterableDataset):
             yield buf[j]
 
 
-def make_loader(
-    dataset: SamplesDataset, batch_size: int, num_workers: int = 0
-) -> DataLoader:
+def make_loader(dataset: SamplesDataset, batch_size: int, num_workers: int = 0) -> DataLoader:
     """Batches of :class:`SamplesDataset` items (dict of stacked tensors)."""
     return DataLoader(
         dataset,

@@ -33,7 +33,6 @@ from pipeline.geometry import (
     best_position,
     delta_pose,
     quat_mul,
-    quat_to_matrix,
     target_orientation,
     yaw_quat,
 )
@@ -149,9 +148,7 @@ def depth_noise(depth: np.ndarray, mask_any: np.ndarray, rng: np.random.Generato
     return noisy.astype(np.float32)
 
 
-def draw_sample(
-    params: Params, pool: Pool, optima: dict[str, Any], index: int
-) -> Draw:
+def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) -> Draw:
     """The sample at global ``index``: redraws until accepted (at most samples.max_draws)."""
     from pipeline.dataset.preprocess import preprocess_observation
     from pipeline.sim.camera import Intrinsics, backproject

@@ -105,7 +105,9 @@ def _hull(points: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray, float
     try:
         hull = ConvexHull(points)
     except (QhullError, ValueError):
-        raise MvpError(f"mesh {path}: zero volume (flat or degenerate); it cannot be grasped") from None
+        raise MvpError(
+            f"mesh {path}: zero volume (flat or degenerate); it cannot be grasped"
+        ) from None
     if hull.volume < 1e-9:
         raise MvpError(f"mesh {path}: zero volume (flat or degenerate); it cannot be grasped")
     used = np.unique(hull.simplices)

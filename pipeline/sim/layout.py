@@ -56,9 +56,7 @@ class Layout:
             (np.array([0.0, D / 2, z0 + H + t / 2]), np.array([W / 2 + t, D / 2 + t / 2, t / 2])),
         ]
 
-    def sight_clear(
-        self, eye: np.ndarray, target: np.ndarray, margin: float = 0.015
-    ) -> np.ndarray:
+    def sight_clear(self, eye: np.ndarray, target: np.ndarray, margin: float = 0.015) -> np.ndarray:
         """Whether each camera position sees ``target`` without a wall in between.
 
         eye: (K, 3) world; target: (3,) world.  For the cabinet the camera must stand in front of

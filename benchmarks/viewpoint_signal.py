@@ -1,4 +1,4 @@
-"""Viewpoint signal of the scores (issue 3): ``python benchmarks/signal.py [views] [scores]``.
+"""Viewpoint signal of the scores (issue 3): ``python benchmarks/viewpoint_signal.py [views] [scores]``.
 
 Per object: best / median view score (target: median over objects >= 1.5) and the share of the
 ``optimum.top_m`` best views that fall in the largest DBSCAN cluster.  Last line: JSON.

@@ -1,0 +1,187 @@
+"""MVPNet's one-shot decision vs the oracle search it replaces, and training throughput.
+
+Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelConfig``.
+
+* ``decision_ms``: preprocessing (mask resize, FPS to ``samples.n_points``) of one rendered
+  observation + one forward pass at batch 1 (median of repeats).
+* ``train_samples_per_s``: forward + backward + AdamW step at batch ``train.batch_size`` on
+  synthetic inputs of the default shapes (the data loader is not included).
+* ``oracle_over_oneshot``: the oracle (render and score ``evaluate.oracle_views`` candidate views
+  of the real scene with ``scoring.quality``) ÷ ``decision_ms``, measured in this run
+  (target >= 100).
+
+The last stdout line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from pipeline.config import Params  # noqa: E402
+from pipeline.inference import preprocess  # noqa: E402
+from pipeline.model.loss import mvp_loss  # noqa: E402
+from pipeline.model.mvpnet import build_model, count_parameters  # noqa: E402
+from pipeline.training import make_optimizer  # noqa: E402
+
+HALF = np.array([0.025, 0.04, 0.03])  # oracle scene: a box, half extents in metres
+TRAIN_STEPS = 6
+DECISIONS = 10
+
+
+def box_object(tmp: Path, params: Params):
+    from pipeline.sim.catalog import make_object
+
+    v = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * HALF
+    quads = [(1, 2, 4, 3), (5, 7, 8, 6), (1, 5, 6, 2), (3, 4, 8, 7), (1, 3, 7, 5), (2, 6, 8, 4)]
+    tris = [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
+    path = tmp / "box.obj"
+    path.write_text(
+        "".join(f"v {a} {b} {c}\n" for a, b, c in v)
+        + "".join(f"f {a} {b} {c}\n" for a, b, c in tris)
+    )
+    return make_object(path, "box.obj", 1.0, "similar", params.objects)
+
+
+def oracle(params: Params) -> tuple[float, dict, list]:
+    """Seconds to render + score ``evaluate.oracle_views`` views; one observation for the model."""
+    from pipeline.quality import ViewObservation, get_quality
+    from pipeline.render import ViewRenderer, canonical_pose, split_observation
+    from pipeline.sim.camera import Intrinsics
+    from pipeline.sim.layout import Layout
+    from pipeline.sim.scene import Placement, build_spec, object_geom_ids
+    from pipeline.views import camera_poses, sample_positions
+
+    quality = get_quality(params.scoring.quality)
+    with tempfile.TemporaryDirectory() as tmp:
+        obj = box_object(Path(tmp), params)
+        pose = canonical_pose(obj, params.scene, params.camera)
+        lay = Layout.from_config(params.scene)
+        rng = np.random.default_rng(0)
+        n = params.evaluate.oracle_views
+        poses = camera_poses(sample_positions(n, pose[:3], params.views, lay, rng), pose[:3])
+        model = build_spec(
+            params.scene, params.camera, [Placement(obj, pose[:3], pose[3:])]
+        ).compile()
+        K = Intrinsics.from_config(params.camera)
+        geoms = object_geom_ids(model, 0)
+        attrs = {
+            "intrinsics": K.as_dict(),
+            "obj_pose": [float(v) for v in pose],
+            "table_z": float(lay.table_z),
+            "extent": [float(v) for v in obj.extent],
+            "mesh": obj.mesh_rel,
+            "scale": obj.scale,
+        }
+        vr = ViewRenderer(model, params.camera)
+        try:
+            vr.render(poses[0])  # GL warm-up outside the timing
+            t0 = time.perf_counter()
+            first = None
+            for k in range(n):
+                obs = vr.render(poses[k])
+                centre = (pose[:3] - poses[k, :3]) @ vr_rotation(poses[k])
+                o, s, m = split_observation(
+                    obs, K, geoms, centre, params.render, params.camera.far_m
+                )
+                view = ViewObservation(obj.object_id, k, o, s, poses[k], attrs, Path(tmp))
+                quality(view, np.random.default_rng(k), params.scoring)
+                if first is None and m.any():
+                    first = (m, obs.depth, K)
+            seconds = time.perf_counter() - t0
+        finally:
+            vr.close()
+    m, depth, K = first
+    return seconds, {"views": n, "quality": params.scoring.quality}, [m, depth, K]
+
+
+def vr_rotation(pose7: np.ndarray) -> np.ndarray:
+    from pipeline.geometry import quat_to_matrix
+
+    return quat_to_matrix(pose7[3:])
+
+
+def synthetic_observation(params: Params) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """A camera-resolution depth + mask of a plate 45 cm away (when no renderer is available)."""
+    cam = params.camera
+    h, w = cam.height, cam.width
+    f = 0.5 * h / np.tan(np.radians(cam.fovy_deg) / 2)
+    v, u = np.mgrid[0:h, 0:w]
+    mask = (abs(u - w / 2) < w / 10) & (abs(v - h / 2) < h / 6)
+    depth = np.where(mask, 0.45 + 0.001 * (u - w / 2), 0.0)
+    return mask, depth, (f, f, w / 2, h / 2)
+
+
+def decision_ms(net, params: Params, mask, depth, intrinsics) -> float:
+    s = params.samples
+    times = []
+    with torch.no_grad():
+        for _ in range(DECISIONS + 2):
+            t0 = time.perf_counter()
+            m, p = preprocess(
+                mask, depth=depth, intrinsics=intrinsics, n_points=s.n_points, mask_size=s.mask_size
+            )
+            net(torch.from_numpy(m.astype(np.float32))[None, None], torch.from_numpy(p)[None])
+            times.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(times[2:])
+
+
+def train_throughput(params: Params) -> float:
+    torch.manual_seed(0)
+    net = build_model(params.model).train()
+    opt = make_optimizer(net, params.train)
+    B, s = params.train.batch_size, params.samples
+    g = torch.Generator().manual_seed(0)
+    mask = (torch.rand(B, 1, s.mask_size, s.mask_size, generator=g) > 0.8).float()
+    points = torch.randn(B, s.n_points, 3, generator=g) * 0.03 + torch.tensor([0.0, 0.0, 0.45])
+    dt_true = torch.randn(B, 3, generator=g) * 0.1
+    dq_true = torch.nn.functional.normalize(torch.randn(B, 4, generator=g), dim=-1)
+    times = []
+    for _ in range(TRAIN_STEPS + 1):
+        t0 = time.perf_counter()
+        dt, dq = net(mask, points)
+        loss, _ = mvp_loss(dt, dq, dt_true, dq_true, params.train.lambda_rot)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    return B / statistics.median(times[1:])
+
+
+def main() -> None:
+    params = Params()
+    net = build_model(params.model).eval()
+    result: dict = {
+        "device": "cpu",
+        "torch_threads": torch.get_num_threads(),
+        "parameters": count_parameters(net),
+    }
+    try:
+        oracle_s, info, (mask, depth, K) = oracle(params)
+        intrinsics = (K.fx, K.fy, K.cx, K.cy)
+        result |= {"oracle_s": oracle_s, "oracle": info}
+    except Exception as err:  # no GL context or quality function: report, time the rest
+        print(f"oracle not measured: {type(err).__name__}: {err}", file=sys.stderr)
+        mask, depth, intrinsics = synthetic_observation(params)
+        oracle_s = None
+        result["oracle_error"] = f"{type(err).__name__}: {err}"
+    result["decision_ms"] = decision_ms(net, params, mask, depth, intrinsics)
+    if oracle_s is not None:
+        result["oracle_over_oneshot"] = 1000 * oracle_s / result["decision_ms"]
+    result["train_samples_per_s"] = train_throughput(params)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

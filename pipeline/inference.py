@@ -1,0 +1,242 @@
+"""Inference: real-frame preprocessing, checkpoint loading and prediction.
+
+Preprocessing (paper §III-B) lives in :mod:`pipeline.dataset.preprocess`, which the samples
+stage uses too: :func:`preprocess` here only adds depth back-projection for real cameras and
+calls the same :func:`preprocess_observation` without dropout.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline import geometry
+from pipeline.config import ModelConfig, TrainConfig
+from pipeline.dataset.preprocess import (  # noqa: F401  (re-exported: one preprocessing path)
+    preprocess_observation,
+    resize_mask,
+    sample_points,
+)
+from pipeline.errors import MvpError
+from pipeline.model.mvpnet import MVPNet, MVPNetConfig, build_model
+
+CHECKPOINT_FORMAT = 1
+
+
+# --- preprocessing ---------------------------------------------------------------------------
+
+
+def backproject(depth: np.ndarray, mask: np.ndarray, intrinsics: tuple[float, float, float, float]):
+    """Masked depth pixels -> (N, 3) float32 points, camera frame (OpenCV), metres.
+
+    depth: (H, W) metric z-depth; mask: (H, W) bool; intrinsics: (fx, fy, cx, cy) pixels.
+    Pixels with non-finite or non-positive depth are skipped.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    mask = np.asarray(mask, dtype=bool)
+    if depth.shape != mask.shape:
+        raise MvpError(
+            f"depth {depth.shape} and mask {mask.shape} differ in size; give both at the "
+            "camera's resolution"
+        )
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    if fx <= 0 or fy <= 0:
+        raise MvpError(f"intrinsics: fx={fx}, fy={fy} must be positive focal lengths in pixels")
+    valid = mask & np.isfinite(depth) & (depth > 0)
+    v, u = np.nonzero(valid)
+    z = depth[v, u]
+    return np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=-1).astype(np.float32)
+
+
+def preprocess(
+    mask: np.ndarray,
+    *,
+    points: np.ndarray | None = None,
+    depth: np.ndarray | None = None,
+    intrinsics: tuple[float, float, float, float] | None = None,
+    n_points: int,
+    mask_size: int,
+    rng: np.random.Generator | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Inference preprocessing: give ``points`` (N, 3) camera frame, or ``depth`` (H, W) metres
+    with ``intrinsics`` (fx, fy, cx, cy); no dropout.  Returns (mask (M, M) u1, points (P, 3) f4).
+    """
+    if (points is None) == (depth is None):
+        raise MvpError("preprocess: give exactly one of points or depth (+ intrinsics)")
+    m = np.asarray(mask, dtype=bool)
+    if depth is not None:
+        if intrinsics is None:
+            raise MvpError("preprocess: depth needs the camera intrinsics (fx, fy, cx, cy)")
+        if not m.any():
+            raise MvpError(
+                "mask: empty (no target pixel); check the segmentation of the target object"
+            )
+        points = backproject(depth, m, intrinsics)
+    rng = rng if rng is not None else np.random.default_rng(0)
+    return preprocess_observation(m, points, n_points, mask_size, rng, 0.0)
+
+
+# --- observation files (the one place these formats are read) --------------------------------
+
+
+def read_depth(path: Path | str) -> np.ndarray:
+    """A depth image -> (H, W) float64 metres (0 = no reading).
+
+    ``.npy``: metres, float.  ``.png``: 16-bit unsigned millimetres (RealSense convention).
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        try:
+            d = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as err:
+            raise MvpError(f"--depth {path}: not a readable .npy array ({err})") from None
+        d = np.asarray(d, dtype=np.float64)
+    elif path.suffix.lower() == ".png":
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(path) as im:
+                raw = np.asarray(im)
+        except (OSError, UnidentifiedImageError) as err:
+            raise MvpError(f"--depth {path}: not a readable PNG ({err})") from None
+        if raw.ndim != 2 or raw.dtype not in (np.uint16, np.int32):
+            raise MvpError(
+                f"--depth {path}: expected a single-channel 16-bit PNG in millimetres, got "
+                f"{raw.dtype} with shape {raw.shape}; save depth as uint16 mm or as .npy metres"
+            )
+        d = raw.astype(np.float64) / 1000.0
+    else:
+        raise MvpError(f"--depth {path}: use a 16-bit PNG (mm) or a .npy file (metres)")
+    if d.ndim != 2:
+        raise MvpError(f"--depth {path}: expected an (H, W) image, got shape {d.shape}")
+    return d
+
+
+def read_mask(path: Path | str) -> np.ndarray:
+    """A mask PNG -> (H, W) bool (any non-zero channel = target)."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    try:
+        with Image.open(path) as im:
+            raw = np.asarray(im)
+    except (OSError, UnidentifiedImageError) as err:
+        raise MvpError(f"--mask {path}: not a readable image ({err})") from None
+    m = raw != 0
+    return m.any(axis=-1) if m.ndim == 3 else m
+
+
+# --- checkpoints -----------------------------------------------------------------------------
+
+
+def params_hash(cfg_model: ModelConfig, cfg_train: TrainConfig) -> str:
+    """sha256 of the canonical JSON of the model and train params that made a checkpoint."""
+    blob = json.dumps(
+        {"model": cfg_model.model_dump(mode="json"), "train": cfg_train.model_dump(mode="json")},
+        sort_keys=True,
+        separators=(",", ":"),
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A trained MVPNet in eval mode, with what inference needs to prepare its inputs."""
+
+    net: MVPNet
+    cfg: ModelConfig
+    n_points: int
+    mask_size: int
+    params_hash: str
+
+
+def checkpoint_payload(
+    net: MVPNet, cfg: ModelConfig, n_points: int, mask_size: int, phash: str
+) -> dict[str, Any]:
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+        "model_config": cfg.model_dump(mode="json"),
+        "n_points": int(n_points),
+        "mask_size": int(mask_size),
+        "params_hash": phash,
+    }
+
+
+def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) -> LoadedModel:
+    """Load ``models/mvpnet.pt``; with ``expected_cfg``, refuse a checkpoint of another config."""
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise MvpError(f"{path}: no checkpoint; run `dvc repro train` or pass --checkpoint")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many types for a corrupt or foreign file
+        first = str(err).strip().splitlines()[0][:120] if str(err).strip() else type(err).__name__
+        raise MvpError(
+            f"{path}: not an MVPNet checkpoint ({first}); retrain with `dvc repro train`"
+        ) from None
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        raise MvpError(f"{path}: not an MVPNet checkpoint (format {CHECKPOINT_FORMAT}); retrain it")
+    cfg = ModelConfig.model_validate(ck["model_config"])
+    if expected_cfg is not None and cfg != expected_cfg:
+        want = expected_cfg.model_dump(mode="json")
+        diff = [
+            f"model.{k}: checkpoint {v!r}, params {want[k]!r}"
+            for k, v in ck["model_config"].items()
+            if want.get(k) != v
+        ]
+        raise MvpError(
+            f"{path}: trained with another model config ({'; '.join(diff)}); retrain with "
+            "`dvc repro train` or use the params that made it"
+        )
+    # the weights come from the checkpoint: do not re-read a backbone file at load time
+    net = build_model(
+        MVPNetConfig.from_model_config(cfg.model_copy(update={"backbone_checkpoint": None}))
+    )
+    try:
+        net.load_state_dict(ck["state_dict"])
+    except RuntimeError as err:
+        raise MvpError(
+            f"{path}: weights do not fit the stored model config ({err}); retrain it"
+        ) from None
+    net.eval()
+    return LoadedModel(net, cfg, int(ck["n_points"]), int(ck["mask_size"]), str(ck["params_hash"]))
+
+
+# --- prediction ------------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def predict(
+    model: LoadedModel, mask: np.ndarray, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Preprocessed inputs (mask (M, M), points (P, 3) camera frame) -> Δt (3,) m, Δq (4,) w>=0."""
+    mask = np.asarray(mask)
+    points = np.asarray(points, dtype=np.float32)
+    if mask.shape != (model.mask_size, model.mask_size) or points.shape != (model.n_points, 3):
+        raise MvpError(
+            f"predict: inputs {mask.shape} / {points.shape} do not match the checkpoint's "
+            f"mask_size {model.mask_size} / n_points {model.n_points}; run preprocess() first"
+        )
+    m = torch.from_numpy(mask.astype(np.float32))[None, None]  # (1, 1, M, M)
+    p = torch.from_numpy(points)[None]  # (1, P, 3)
+    dt, dq = model.net(m, p)
+    dq = geometry.canonical_quat(dq[0].double().numpy())
+    return dt[0].double().numpy(), dq / np.linalg.norm(dq)
+
+
+def target_pose(cam_pose7: np.ndarray, dt: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """Current camera pose (7,) world, OpenCV + ΔT -> the target camera pose (7,) (Eq. 2 inverted)."""
+    cam = np.asarray(cam_pose7, dtype=np.float64)
+    if cam.shape != (7,) or not np.isfinite(cam).all():
+        raise MvpError(f"cam_pose: expected 7 finite numbers x y z qw qx qy qz, got {cam.tolist()}")
+    if np.linalg.norm(cam[3:]) < 1e-9:
+        raise MvpError("cam_pose: the quaternion part is zero; give qw qx qy qz of a rotation")
+    t, q = geometry.apply_delta(cam[:3], cam[3:] / np.linalg.norm(cam[3:]), dt, dq)
+    return np.concatenate([t, q])

@@ -1,0 +1,242 @@
+"""MVPNet (paper §III-C): mask and point encoders -> tokens -> Transformer with [CLS] -> ΔT.
+
+Inputs: ``mask`` (B, 1, M, M) float in {0, 1}, the target's binary mask; ``points`` (B, P, 3)
+float, the masked cloud in the camera frame (OpenCV), metres.  Output: ``dt`` (B, 3) metres and
+``dq`` (B, 4) unit quaternions w-x-y-z, the adjustment of paper Eq. 2 in the current camera frame.
+
+The cloud is centred on its centroid and scaled by ``POINT_SCALE_M`` before the point encoders
+(their radii are shape-relative); the centroid itself (where the object is, which Δt depends on
+most) enters the fusion as its own token.  Ablations (§IV-D) come from :class:`ModelConfig`:
+``modalities``, ``point_encoders`` (see ``ENCODER_SETS`` / ``POINT_ENCODERS``) and ``fusion``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from pipeline.config import ModelConfig
+from pipeline.model.pointnet2 import POINT_SCALE_M, PointNet2Encoder
+from pipeline.model.pointnext import PointNeXtEncoder
+from pipeline.model.resnet import ResNet18, load_backbone
+
+
+@dataclass(frozen=True)
+class MVPNetConfig:
+    modalities: str = "points_mask"
+    point_encoders: str = "pointnext_pointnet2"
+    fusion: str = "transformer"
+    width: int = 128
+    layers: int = 2
+    heads: int = 4
+    centroids: int = 32
+    mask_base_width: int = 16
+    dropout: float = 0.0
+    backbone_checkpoint: str | None = None
+
+    @classmethod
+    def from_model_config(cls, cfg: ModelConfig) -> MVPNetConfig:
+        return cls(**cfg.model_dump())
+
+    @property
+    def use_mask(self) -> bool:
+        return "mask" in self.modalities
+
+    @property
+    def use_points(self) -> bool:
+        return "points" in self.modalities
+
+
+class DP3Encoder(nn.Module):
+    """DP3's point encoder (Ze et al. 2024): per-point LayerNorm MLP, max-pool, projection.
+
+    forward(xyz (B, P, 3)) -> one global token (B, 1, width).
+    """
+
+    def __init__(self, width: int, channels: tuple[int, ...] = (64, 128, 256)) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        c = 3
+        for c_out in channels:
+            layers += [nn.Linear(c, c_out), nn.LayerNorm(c_out), nn.ReLU(inplace=True)]
+            c = c_out
+        self.mlp = nn.Sequential(*layers)
+        self.proj = nn.Sequential(nn.Linear(c, width), nn.LayerNorm(width))
+        self.n_tokens = 1
+
+    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
+        f = self.mlp(xyz).amax(dim=1)  # (B, C)
+        return self.proj(f).unsqueeze(1)  # (B, 1, width)
+
+
+# name -> factory(width, centroids); every entry is built by tests/test_model.py
+POINT_ENCODERS: dict[str, Callable[[int, int], nn.Module]] = {
+    "pointnet2": lambda width, centroids: PointNet2Encoder(width, centroids),
+    "pointnext": lambda width, centroids: PointNeXtEncoder(width, centroids),
+    "dp3_mlp": lambda width, centroids: DP3Encoder(width),
+}
+
+# model.point_encoders -> the encoders it combines (paper Tables IV-VI)
+ENCODER_SETS: dict[str, tuple[str, ...]] = {
+    "pointnext_pointnet2": ("pointnext", "pointnet2"),
+    "pointnext": ("pointnext",),
+    "pointnet2": ("pointnet2",),
+    "pointnet2_mlp": ("pointnet2", "dp3_mlp"),
+    "pointnext_mlp": ("pointnext", "dp3_mlp"),
+}
+
+
+def sine_embedding_2d(h: int, w: int, width: int) -> torch.Tensor:
+    """DETR's 2D sinusoidal position embedding (Carion et al. 2020) -> (h*w, width)."""
+    if width % 4:
+        raise ValueError(f"sine_embedding_2d: width {width} must be divisible by 4")
+    n = width // 4
+    freq = 1.0 / (10000 ** (torch.arange(n, dtype=torch.float32) / n))  # (n,)
+    ys = torch.arange(h, dtype=torch.float32)[:, None] * freq  # (h, n)
+    xs = torch.arange(w, dtype=torch.float32)[:, None] * freq  # (w, n)
+    ey = torch.cat([ys.sin(), ys.cos()], -1)[:, None].expand(h, w, 2 * n)  # (h, w, 2n)
+    ex = torch.cat([xs.sin(), xs.cos()], -1)[None].expand(h, w, 2 * n)  # (h, w, 2n)
+    return torch.cat([ey, ex], -1).reshape(h * w, width)
+
+
+class MaskEncoder(nn.Module):
+    """ResNet-18 on the mask; each last-stage feature cell is a token (+ 2D sine position)."""
+
+    def __init__(self, cfg: MVPNetConfig) -> None:
+        super().__init__()
+        self.backbone = ResNet18(in_channels=1, base_width=cfg.mask_base_width)
+        if cfg.backbone_checkpoint:
+            load_backbone(self.backbone, cfg.backbone_checkpoint)
+        self.proj = nn.Linear(self.backbone.out_channels, cfg.width)
+        self.width = cfg.width
+
+    def forward(self, mask: torch.Tensor) -> torch.Tensor:
+        f = self.backbone.features(mask)  # (B, 8w, h, w)
+        B, C, h, w = f.shape
+        tokens = self.proj(f.flatten(2).transpose(1, 2))  # (B, h*w, width)
+        pos = sine_embedding_2d(h, w, self.width).to(tokens)  # (h*w, width)
+        return tokens + pos  # (B, h*w, width)
+
+
+class MLP(nn.Module):
+    def __init__(self, c_in: int, hidden: int, c_out: int, dropout: float = 0.0) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(c_in, hidden), nn.GELU(), nn.Dropout(dropout), nn.Linear(hidden, c_out)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class TransformerFusion(nn.Module):
+    """[CLS] + all tokens -> pre-norm Transformer encoder -> the [CLS] output (paper §III-C2)."""
+
+    def __init__(self, cfg: MVPNetConfig) -> None:
+        super().__init__()
+        self.cls = nn.Parameter(torch.zeros(1, 1, cfg.width))
+        nn.init.normal_(self.cls, std=0.02)
+        layer = nn.TransformerEncoderLayer(
+            cfg.width,
+            cfg.heads,
+            dim_feedforward=2 * cfg.width,
+            dropout=cfg.dropout,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
+        )
+        self.encoder = nn.TransformerEncoder(
+            layer, cfg.layers, norm=nn.LayerNorm(cfg.width), enable_nested_tensor=False
+        )
+
+    def forward(self, groups: list[torch.Tensor]) -> torch.Tensor:
+        x = torch.cat(groups, dim=1)  # (B, T, width)
+        cls = self.cls.expand(x.shape[0], -1, -1)  # (B, 1, width)
+        y = self.encoder(torch.cat([cls, x], dim=1))  # (B, 1+T, width)
+        return y[:, 0]  # (B, width)
+
+
+class MLPFusion(nn.Module):
+    """Ablation (§IV-D3): mean-pool each token group, concatenate, MLP."""
+
+    def __init__(self, cfg: MVPNetConfig, n_groups: int) -> None:
+        super().__init__()
+        self.mlp = MLP(n_groups * cfg.width, 2 * cfg.width, cfg.width, cfg.dropout)
+
+    def forward(self, groups: list[torch.Tensor]) -> torch.Tensor:
+        pooled = torch.cat([g.mean(dim=1) for g in groups], dim=-1)  # (B, G*width)
+        return self.mlp(pooled)  # (B, width)
+
+
+class MVPNet(nn.Module):
+    def __init__(self, cfg: MVPNetConfig) -> None:
+        super().__init__()
+        if cfg.point_encoders not in ENCODER_SETS:
+            raise ValueError(
+                f"model.point_encoders={cfg.point_encoders!r}: use one of {sorted(ENCODER_SETS)}"
+            )
+        self.cfg = cfg
+        self.mask_encoder = MaskEncoder(cfg) if cfg.use_mask else None
+        names = ENCODER_SETS[cfg.point_encoders] if cfg.use_points else ()
+        self.point_encoders = nn.ModuleList(
+            POINT_ENCODERS[n](cfg.width, cfg.centroids) for n in names
+        )
+        self.centroid_token = MLP(3, cfg.width, cfg.width) if cfg.use_points else None
+        n_groups = (1 if cfg.use_mask else 0) + len(names) + (1 if cfg.use_points else 0)
+        # a learned embedding per token group, so fusion can tell mask cells from point tokens
+        self.group_embedding = nn.Parameter(torch.zeros(n_groups, cfg.width))
+        nn.init.normal_(self.group_embedding, std=0.02)
+        if cfg.fusion == "transformer":
+            self.fusion: nn.Module = TransformerFusion(cfg)
+        else:
+            self.fusion = MLPFusion(cfg, n_groups)
+        self.head = MLP(cfg.width, cfg.width, 7, cfg.dropout)
+        with torch.no_grad():  # start at Δt = 0, Δq = identity
+            last = self.head.net[-1]
+            last.weight.mul_(0.1)
+            last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+
+    def backbone_parameters(self) -> list[nn.Parameter]:
+        """The mask ResNet's parameters (``train.backbone_lr``); empty without the mask."""
+        return [] if self.mask_encoder is None else list(self.mask_encoder.backbone.parameters())
+
+    def forward(
+        self, mask: torch.Tensor | None, points: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        groups: list[torch.Tensor] = []
+        if self.mask_encoder is not None:
+            groups.append(self.mask_encoder(mask))  # (B, h*w, width)
+        if self.centroid_token is not None:
+            centroid = points.mean(dim=1)  # (B, 3) camera frame, metres
+            xyz = (points - centroid.unsqueeze(1)) / POINT_SCALE_M  # (B, P, 3) shape-relative
+            groups += [enc(xyz) for enc in self.point_encoders]  # each (B, T_i, width)
+            groups.append(self.centroid_token(centroid).unsqueeze(1))  # (B, 1, width)
+        groups = [g + e for g, e in zip(groups, self.group_embedding, strict=True)]
+        z = self.fusion(groups)  # (B, width)
+        out = self.head(z)  # (B, 7)
+        dt = out[:, :3]  # (B, 3)
+        dq = nn.functional.normalize(out[:, 3:], dim=-1)  # (B, 4)
+        return dt, dq
+
+
+def build_model(cfg: ModelConfig | MVPNetConfig) -> MVPNet:
+    if isinstance(cfg, ModelConfig):
+        cfg = MVPNetConfig.from_model_config(cfg)
+    return MVPNet(cfg)
+
+
+def count_parameters(net: nn.Module) -> int:
+    return sum(p.numel() for p in net.parameters())
+
+
+def token_count(cfg: MVPNetConfig, mask_size: int) -> int:
+    """Tokens entering fusion (without [CLS]): mask cells + point tokens + the centroid token."""
+    cells = math.ceil(mask_size / 32) ** 2 if cfg.use_mask else 0
+    if not cfg.use_points:
+        return cells
+    pts = sum(1 if n == "dp3_mlp" else cfg.centroids for n in ENCODER_SETS[cfg.point_encoders])
+    return cells + pts + 1

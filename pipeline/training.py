@@ -1,0 +1,245 @@
+"""Training of MVPNet (paper §IV-B) with DVCLive logging and two reference predictors.
+
+AdamW (``train.weight_decay``), ``train.lr`` for the network and ``train.backbone_lr`` for the
+mask ResNet, StepLR(``train.step_size``, ``train.gamma``), loss of paper Eq. 3.  Seeded and
+deterministic on CPU: model init, dropout and data order come from ``seed`` only, and the global
+torch RNG state is restored afterwards.
+
+Reference predictors, reported beside the model on the test split (a model that does not beat
+them has not learned anything from the observation):
+
+* ``mean_delta``: the training-mean ΔT (mean Δt, chordal-mean Δq).
+* ``centroid_offset``: the mean world-frame offset from the object centre to t_best over the
+  training set (= mean R(q_obj)·p_cam^obj; the object's yaw is unknown at test time) placed at
+  the observed cloud's centroid, looking back at the centroid with no roll, as Δt, Δq (Eq. 2).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from dvclive import Live
+
+from pipeline import geometry
+from pipeline.config import ModelConfig, TrainConfig
+from pipeline.dataset.loader import SamplesDataset, make_loader, open_store, read_arrays
+from pipeline.errors import MvpError
+from pipeline.inference import checkpoint_payload, params_hash
+from pipeline.io import atomic_file, write_json
+from pipeline.model.loss import mvp_loss
+from pipeline.model.mvpnet import MVPNet, build_model
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise MvpError("train.device=cuda but no CUDA device is visible; use 'cpu' or 'auto'")
+    return torch.device(name)
+
+
+@contextlib.contextmanager
+def deterministic(device: torch.device) -> Iterator[None]:
+    """Deterministic kernels on CPU for the duration (restored afterwards)."""
+    before = torch.are_deterministic_algorithms_enabled()
+    if device.type == "cpu":
+        torch.use_deterministic_algorithms(True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(before)
+
+
+def make_optimizer(net: MVPNet, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """AdamW with two parameter groups: the mask backbone (``backbone_lr``) and the rest (``lr``)."""
+    backbone = net.backbone_parameters()
+    ids = {id(p) for p in backbone}
+    rest = [p for p in net.parameters() if id(p) not in ids]
+    groups: list[dict[str, Any]] = [{"params": rest, "lr": cfg.lr}]
+    if backbone:
+        lr_b = cfg.lr if cfg.backbone_lr is None else cfg.backbone_lr
+        groups.append({"params": backbone, "lr": lr_b})
+    return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+
+# --- metrics ---------------------------------------------------------------------------------
+
+
+def pose_errors(
+    dt_hat: np.ndarray, dq_hat: np.ndarray, dt: np.ndarray, dq: np.ndarray
+) -> dict[str, float]:
+    """Mean translation error (cm, L2 of Δt) and rotation error (deg, geodesic, sign-invariant)."""
+    t_err = np.linalg.norm(np.asarray(dt_hat) - np.asarray(dt), axis=-1)
+    r_err = geometry.quat_angle(
+        np.asarray(dq_hat, dtype=np.float64), np.asarray(dq, dtype=np.float64)
+    )
+    return {
+        "trans_err_cm": float(100 * t_err.mean()),
+        "rot_err_deg": float(np.degrees(r_err).mean()),
+    }
+
+
+def mean_quaternion(q: np.ndarray) -> np.ndarray:
+    """Chordal L2 mean of unit quaternions (Markley 2007): principal eigenvector of Σ q qᵀ."""
+    q = np.asarray(q, dtype=np.float64)
+    _, vecs = np.linalg.eigh(q.T @ q)
+    return geometry.canonical_quat(vecs[:, -1])
+
+
+def reference_predictions(samples_path: Path | str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The two reference predictors' (Δt (N, 3), Δq (N, 4)) on the test split."""
+    tr = read_arrays(samples_path, "train", ("delta_t", "delta_q", "obj_pose", "p_cam_obj"))
+    te = read_arrays(samples_path, "test", ("points", "cam_pose"))
+    n = len(te["cam_pose"])
+    mean_dt = tr["delta_t"].astype(np.float64).mean(axis=0)
+    mean_dq = mean_quaternion(tr["delta_q"])
+    # world-frame offset object centre -> t_best (Eq. 1 without t_obj), averaged over training
+    R_obj = geometry.quat_to_matrix(tr["obj_pose"][:, 3:])  # (N, 3, 3)
+    offset = np.einsum("nij,nj->ni", R_obj, tr["p_cam_obj"]).mean(axis=0)  # (3,)
+    dts, dqs = np.zeros((n, 3)), np.zeros((n, 4))
+    for i in range(n):
+        t_cam, q_cam = te["cam_pose"][i, :3], te["cam_pose"][i, 3:]
+        centroid_cam = te["points"][i].astype(np.float64).mean(axis=0)
+        centroid = geometry.transform_points(centroid_cam, t_cam, geometry.quat_to_matrix(q_cam))
+        t_best = centroid + offset
+        dts[i], dqs[i] = geometry.delta_pose(
+            t_cam, q_cam, t_best, geometry.target_orientation(t_best, centroid)
+        )
+    return {
+        "mean_delta": (np.tile(mean_dt, (n, 1)), np.tile(mean_dq, (n, 1))),
+        "centroid_offset": (dts, dqs),
+    }
+
+
+# --- loops -----------------------------------------------------------------------------------
+
+
+def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+def _inputs(
+    net: MVPNet, b: dict[str, torch.Tensor]
+) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    return (b["mask"] if net.cfg.use_mask else None, b["points"] if net.cfg.use_points else None)
+
+
+def train_epoch(
+    net: MVPNet, loader, opt: torch.optim.Optimizer, lambda_rot: float, device
+) -> dict[str, float]:
+    net.train()
+    sums: dict[str, float] = {}
+    n = 0
+    for batch in loader:
+        b = _to(batch, device)
+        dt, dq = net(*_inputs(net, b))
+        loss, parts = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], lambda_rot)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        k = len(b["delta_t"])
+        n += k
+        for key, v in parts.items():
+            sums[key] = sums.get(key, 0.0) + v * k
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+@torch.no_grad()
+def predict_split(
+    net: MVPNet, loader, device
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(Δt̂, Δq̂, Δt, Δq) over a split in its stored order."""
+    net.eval()
+    out: list[list[np.ndarray]] = [[], [], [], []]
+    for batch in loader:
+        b = _to(batch, device)
+        dt, dq = net(*_inputs(net, b))
+        for lst, v in zip(out, (dt, dq, b["delta_t"], b["delta_q"]), strict=True):
+            lst.append(v.double().cpu().numpy())
+    return tuple(np.concatenate(v) for v in out)  # type: ignore[return-value]
+
+
+def evaluate_split(net: MVPNet, loader, lambda_rot: float, device) -> dict[str, float]:
+    dt_hat, dq_hat, dt, dq = predict_split(net, loader, device)
+    loss, _ = mvp_loss(*(torch.from_numpy(v) for v in (dt_hat, dq_hat, dt, dq)), lambda_rot)
+    return {"loss": float(loss), **pose_errors(dt_hat, dq_hat, dt, dq)}
+
+
+def train(
+    samples_path: Path | str,
+    cfg_model: ModelConfig,
+    cfg_train: TrainConfig,
+    seed: int,
+    out_checkpoint: Path | str,
+    metrics_path: Path | str,
+    live_dir: Path | str,
+) -> dict[str, Any]:
+    """Train on ``samples.zarr`` ``train/``, evaluate on ``test/``; write checkpoint and metrics.
+
+    Returns the metrics dict written to ``metrics_path``: per-split losses and errors of the
+    final model, the reference predictors' errors, and ``beats_references``.
+    """
+    _, info = open_store(samples_path)
+    if info.sizes["test"] == 0:
+        raise MvpError(
+            f"{samples_path}/test: empty; raise samples.test_fraction so training can be evaluated"
+        )
+    device = resolve_device(cfg_train.device)
+    train_ds = SamplesDataset(
+        samples_path, "train", shuffle=True, buffer=cfg_train.shuffle_buffer, seed=seed
+    )
+    test_ds = SamplesDataset(samples_path, "test", shuffle=False)
+    train_dl = make_loader(train_ds, cfg_train.batch_size, cfg_train.num_workers)
+    test_dl = make_loader(test_ds, cfg_train.batch_size, cfg_train.num_workers)
+    live = Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None)
+    with torch.random.fork_rng(devices=[]), deterministic(device):
+        torch.manual_seed(seed)
+        net = build_model(cfg_model).to(device)
+        opt = make_optimizer(net, cfg_train)
+        sched = torch.optim.lr_scheduler.StepLR(opt, cfg_train.step_size, cfg_train.gamma)
+        for epoch in range(cfg_train.epochs):
+            train_ds.set_epoch(epoch)
+            tr = train_epoch(net, train_dl, opt, cfg_train.lambda_rot, device)
+            te = evaluate_split(net, test_dl, cfg_train.lambda_rot, device)
+            for k, v in tr.items():
+                live.log_metric(f"train/{k}", v)
+            for k, v in te.items():
+                live.log_metric(f"test/{k}", v)
+            live.log_metric("lr", opt.param_groups[0]["lr"], plot=True)
+            live.next_step()
+            sched.step()
+        train_eval = evaluate_split(
+            net,
+            make_loader(SamplesDataset(samples_path, "train", shuffle=False), cfg_train.batch_size),
+            cfg_train.lambda_rot,
+            device,
+        )
+    dt_test = read_arrays(samples_path, "test", ("delta_t", "delta_q"))
+    refs = {
+        name: pose_errors(dt_hat, dq_hat, dt_test["delta_t"], dt_test["delta_q"])
+        for name, (dt_hat, dq_hat) in reference_predictions(samples_path).items()
+    }
+    beats = all(te[k] < r[k] for r in refs.values() for k in ("trans_err_cm", "rot_err_deg"))
+    phash = params_hash(cfg_model, cfg_train)
+    metrics = {
+        "train": train_eval,
+        "test": te,
+        "reference": refs,
+        "beats_references": bool(beats),
+        "epochs": cfg_train.epochs,
+        "n_train": info.sizes["train"],
+        "n_test": info.sizes["test"],
+        "params_hash": phash,
+    }
+    with atomic_file(out_checkpoint) as tmp:
+        torch.save(
+            checkpoint_payload(net.cpu(), cfg_model, info.n_points, info.mask_size, phash), tmp
+        )
+    write_json(metrics_path, metrics)
+    live.end()
+    return metrics

@@ -1,0 +1,152 @@
+"""MVPNet building blocks: shapes of every variant, ResNet-18 fidelity, naive vs fast ops."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from pipeline.config import ModelConfig
+from pipeline.errors import MvpError
+from pipeline.model.mvpnet import (
+    ENCODER_SETS,
+    POINT_ENCODERS,
+    build_model,
+    count_parameters,
+    sine_embedding_2d,
+    token_count,
+)
+from pipeline.model.pointnet2 import (
+    ball_query,
+    ball_query_naive,
+    farthest_point_sample,
+    farthest_point_sample_naive,
+    gather_points,
+)
+from pipeline.model.resnet import ResNet18, load_backbone
+
+TINY = {"width": 16, "layers": 1, "heads": 2, "centroids": 4, "mask_base_width": 4}
+B, P, M = 2, 64, 32
+
+
+def _inputs(seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    mask = (torch.rand(B, 1, M, M, generator=g) > 0.7).float()
+    points = torch.randn(B, P, 3, generator=g) * 0.03 + torch.tensor([0.05, -0.02, 0.45])
+    return mask, points
+
+
+def test_resnet18_matches_torchvision_parameter_count():
+    assert count_parameters(ResNet18(in_channels=3, base_width=64, num_classes=1000)) == 11_689_512
+
+
+def test_resnet18_features_shape_and_keys():
+    net = ResNet18(in_channels=1, base_width=8)
+    assert net(torch.zeros(2, 1, 96, 96)).shape == (2, 64, 3, 3)
+    keys = set(ResNet18(3, 64, 1000).state_dict())
+    assert {
+        "conv1.weight",
+        "layer4.1.bn2.running_var",
+        "layer2.0.downsample.0.weight",
+        "fc.bias",
+    } <= keys
+
+
+def test_backbone_checkpoint_loads_rgb_weights_into_mask_stem(tmp_path):
+    rgb = ResNet18(in_channels=3, base_width=8, num_classes=10)
+    path = tmp_path / "r18.pt"
+    torch.save(rgb.state_dict(), path)
+    net = ResNet18(in_channels=1, base_width=8)
+    load_backbone(net, path)
+    assert torch.allclose(net.conv1.weight, rgb.conv1.weight.sum(1, keepdim=True))
+    assert torch.equal(net.layer3[1].conv2.weight, rgb.layer3[1].conv2.weight)
+    with pytest.raises(MvpError, match="mask_base_width"):
+        load_backbone(ResNet18(in_channels=1, base_width=4), path)
+    with pytest.raises(MvpError, match="does not exist"):
+        load_backbone(net, tmp_path / "missing.pt")
+
+
+def test_model_config_backbone_checkpoint_is_used(tmp_path):
+    path = tmp_path / "r18.pt"
+    src = ResNet18(in_channels=1, base_width=4)
+    torch.nn.init.constant_(src.layer1[0].conv1.weight, 0.25)
+    torch.save(src.state_dict(), path)
+    net = build_model(ModelConfig(**TINY, backbone_checkpoint=str(path)))
+    assert torch.all(net.mask_encoder.backbone.layer1[0].conv1.weight == 0.25)
+
+
+VARIANTS = [("points_mask", enc, fus) for enc in ENCODER_SETS for fus in ("transformer", "mlp")]
+VARIANTS += [
+    (mod, "pointnext_pointnet2", fus)
+    for mod in ("points", "mask")
+    for fus in ("transformer", "mlp")
+]
+
+
+@pytest.mark.parametrize(("modalities", "encoders", "fusion"), VARIANTS)
+def test_every_variant_outputs_delta_pose(modalities, encoders, fusion):
+    torch.manual_seed(0)
+    cfg = ModelConfig(**TINY, modalities=modalities, point_encoders=encoders, fusion=fusion)
+    net = build_model(cfg)
+    mask, points = _inputs()
+    dt, dq = net(mask, points)
+    assert dt.shape == (B, 3) and dq.shape == (B, 4)
+    assert torch.allclose(dq.norm(dim=-1), torch.ones(B), atol=1e-5)
+    assert torch.isfinite(dt).all()
+    (dt.sum() + dq.sum()).backward()
+    assert all(p.grad is not None for p in net.parameters() if p.requires_grad)
+    n_mask_cells = (M // 32) ** 2 if "mask" in modalities else 0
+    n_pts = 0
+    if "points" in modalities:
+        n_pts = sum(1 if e == "dp3_mlp" else 4 for e in ENCODER_SETS[encoders]) + 1
+    assert token_count(net.cfg, M) == n_mask_cells + n_pts
+
+
+def test_model_sees_the_cloud_position():
+    """The centroid token: shifting the cloud must change Δt (it is centred inside the model)."""
+    torch.manual_seed(0)
+    net = build_model(ModelConfig(**TINY)).eval()
+    mask, points = _inputs()
+    dt0, _ = net(mask, points)
+    dt1, _ = net(mask, points + torch.tensor([0.1, 0.0, 0.0]))
+    assert not torch.allclose(dt0, dt1)
+
+
+@pytest.mark.parametrize("name", sorted(POINT_ENCODERS))
+def test_point_encoder_registry_entry_builds_and_runs(name):
+    enc = POINT_ENCODERS[name](16, 4)
+    _, points = _inputs()
+    tokens = enc(points / 0.1)
+    assert tokens.shape == (B, enc.n_tokens, 16)
+
+
+def test_fps_fast_agrees_with_naive():
+    g = torch.Generator().manual_seed(1)
+    xyz = torch.rand(3, 60, 3, generator=g)
+    assert torch.equal(farthest_point_sample(xyz, 12), farthest_point_sample_naive(xyz, 12))
+
+
+def test_fps_picks_spread_points_first():
+    xyz = torch.tensor([[[0.0, 0, 0], [0.01, 0, 0], [1.0, 0, 0], [0.5, 0, 0]]])
+    assert farthest_point_sample(xyz, 3).tolist() == [[0, 2, 3]]
+
+
+@pytest.mark.parametrize("radius", [0.15, 0.3, 2.0])
+def test_ball_query_fast_agrees_with_naive(radius):
+    g = torch.Generator().manual_seed(2)
+    xyz = torch.rand(2, 50, 3, generator=g)
+    centres = gather_points(xyz, farthest_point_sample(xyz, 7))
+    fast = ball_query(xyz, centres, radius, 8)
+    assert torch.equal(fast, ball_query_naive(xyz, centres, radius, 8))
+
+
+def test_ball_query_pads_with_first_neighbour_and_handles_k_above_n():
+    xyz = torch.tensor([[[0.0, 0, 0], [5.0, 0, 0], [0.05, 0, 0]]])
+    idx = ball_query(xyz, xyz[:, :1], 0.1, 5)
+    assert idx.tolist() == [[[0, 2, 0, 0, 0]]]
+    assert torch.equal(idx, ball_query_naive(xyz, xyz[:, :1], 0.1, 5))
+
+
+def test_sine_embedding_distinguishes_cells():
+    e = sine_embedding_2d(3, 3, 16)
+    assert e.shape == (9, 16)
+    assert torch.cdist(e, e).add(torch.eye(9)).min() > 1e-3

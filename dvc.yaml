@@ -111,6 +111,7 @@ stages:
       - pipeline/dataset/preprocess.py
       - pipeline/render.py
       - pipeline/views.py
+      - pipeline/geometry.py
       - pipeline/sim
       - ${objects.mesh_dir}
     params:
@@ -119,6 +120,7 @@ stages:
       - scene
       - camera
       - views
+      - render
       - samples
       - scoring
       - model

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 from dvclive import Live
+from tqdm.auto import tqdm
 
 from pipeline import geometry
 from pipeline.config import ModelConfig, TrainConfig
@@ -202,7 +203,8 @@ def train(
         net = build_model(cfg_model).to(device)
         opt = make_optimizer(net, cfg_train)
         sched = torch.optim.lr_scheduler.StepLR(opt, cfg_train.step_size, cfg_train.gamma)
-        for epoch in range(cfg_train.epochs):
+        bar = tqdm(range(cfg_train.epochs), desc="train (epochs)", unit="epoch")
+        for epoch in bar:
             train_ds.set_epoch(epoch)
             tr = train_epoch(net, train_dl, opt, cfg_train.lambda_rot, device)
             te = evaluate_split(net, test_dl, cfg_train.lambda_rot, device)
@@ -213,6 +215,11 @@ def train(
             live.log_metric("lr", opt.param_groups[0]["lr"], plot=True)
             live.next_step()
             sched.step()
+            bar.set_postfix(
+                loss=f"{tr['loss']:.3f}",
+                t_cm=f"{te['trans_err_cm']:.1f}",
+                r_deg=f"{te['rot_err_deg']:.1f}",
+            )
         train_eval = evaluate_split(
             net,
             make_loader(SamplesDataset(samples_path, "train", shuffle=False), cfg_train.batch_size),

@@ -1,0 +1,218 @@
+"""Evaluation (Procedure 1): SR arithmetic through the trial loop, seeding, bad input, end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from pipeline import evaluation as ev
+from pipeline.config import load_params
+from pipeline.errors import MvpError
+from pipeline.grasps.physics import GraspResult
+from pipeline.grasps.types import Grasps
+from pipeline.inference import checkpoint_payload, params_hash
+from pipeline.model.mvpnet import build_model
+from pipeline.sim.layout import Layout
+from pipeline.views import admissible
+
+WIN, LOSE = 0.071, 0.02  # scripted widths: the fake executor succeeds iff width > 0.05
+
+
+def make_checkpoint(path, params):
+    torch.manual_seed(0)
+    net = build_model(params.model)
+    phash = params_hash(params.model, params.train)
+    torch.save(
+        checkpoint_payload(
+            net, params.model, params.samples.n_points, params.samples.mask_size, phash
+        ),
+        path,
+    )
+    return path
+
+
+@pytest.fixture
+def setup(tmp_path, params_file):
+    def make(**overrides):
+        p = load_params(params_file(**overrides))
+        ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
+        return p, ck
+
+    return make
+
+
+def scripted(widths):
+    """A detector that returns identity poses (camera frame) with the given widths, best first."""
+
+    def detect(view, rng, params):
+        n = len(widths)
+        return Grasps(
+            np.tile(np.eye(4), (n, 1, 1)), np.array(widths, float), np.linspace(1, 0.5, n)
+        )
+
+    return detect
+
+
+class ScriptedExecutor:
+    """Succeeds iff width > 0.05; checks the state was reset to S0 before every candidate."""
+
+    def __init__(self):
+        self.calls = []
+        self.s0 = None
+
+    def __call__(self, model, data, T_world, width, cfg, object_body):
+        if self.s0 is None:
+            self.s0 = data.qpos.copy()
+        assert np.allclose(data.qpos, self.s0), "candidate executed without a reset to S0"
+        self.calls.append((T_world.copy(), width, object_body))
+        data.qpos[0] += 0.05  # disturb the object: the next candidate must see S0 again
+        ok = width > 0.05
+        return GraspResult(ok, "success" if ok else "no_contact", 0, 0.1 if ok else 0.0)
+
+
+def constant_quality(view, rng, cfg):
+    return np.full(cfg.repeats, 0.5)
+
+
+def test_sr_arithmetic_through_the_trial_loop(setup):
+    p, ck = setup(evaluate__trials=2, evaluate__oracle_views=2, evaluate__declutter_rounds=0)
+    job = ev.prepare_job(p, ck, {})
+    dets = {
+        "antipodal": scripted([WIN, LOSE, WIN, WIN, LOSE, WIN]),  # top-5: c1 = 1, c5 = 3
+        "tsdf": scripted([LOSE, WIN]),  # only two candidates: c1 = 0, c5 = 1 (of 5)
+    }
+    results = []
+    for g in ("similar", "novel"):
+        for i in range(2):
+            exe = ScriptedExecutor()
+            r = ev.run_trial(job, g, i, dets, exe, constant_quality)
+            assert len(exe.calls) == len(ev.METHODS) * (5 + 2)
+            # grasp poses reach physics in the world frame: identity in the camera = the camera
+            T0 = exe.calls[0][0]
+            np.testing.assert_allclose(T0[:3, 3], r.views["initial"].cam_pose[:3], atol=1e-9)
+            assert {c[2] for c in exe.calls} == {"obj_0"}
+            results.append(r)
+    m = ev.aggregate(results, [], p)
+    for g in ("similar", "novel"):
+        for meth in ev.METHODS:
+            assert m["antipodal"][g][meth]["sr1"] == 100.0
+            assert m["antipodal"][g][meth]["sr5"] == pytest.approx(60.0)
+            assert m["tsdf"][g][meth]["sr1"] == 0.0
+            assert m["tsdf"][g][meth]["sr5"] == pytest.approx(20.0)
+        assert m["ci"]["antipodal"][g]["oracle"]["sr5"]["diff"] == pytest.approx(0.0)
+        assert m["antipodal"][g]["initial"]["travel_m"] == 0.0
+        assert m["antipodal"][g]["random"]["travel_m"] > 0.0
+    assert m["reasons"]["tsdf"]["similar"]["initial"] == {"no_contact": 2, "success": 2}
+
+
+def test_same_seed_same_trials_in_any_order(setup):
+    p, ck = setup(evaluate__oracle_views=2)
+    job = ev.prepare_job(p, ck, {})
+    j1, pl1, _ = ev.draw_scene(job, "similar", 0)
+    j2, pl2, _ = ev.draw_scene(job, "similar", 0)
+    assert j1 == j2 and np.array_equal(pl1[0].pos, pl2[0].pos)
+    assert np.array_equal(pl1[0].quat, pl2[0].quat) and pl1[0].scale == pl2[0].scale
+    others = [ev.draw_scene(job, "similar", i)[1][0] for i in range(1, 4)]
+    assert any(not np.array_equal(o.pos, pl1[0].pos) for o in others)
+
+    dets = {"antipodal": scripted([WIN, LOSE]), "tsdf": scripted([LOSE])}
+
+    def poses(group, trial):
+        r = ev.run_trial(job, group, trial, dets, ScriptedExecutor(), constant_quality)
+        return np.stack([r.views[m].cam_pose for m in ev.METHODS])
+
+    alone = poses("similar", 1)
+    poses("novel", 0)  # another trial first: no state may leak between trials
+    np.testing.assert_array_equal(poses("similar", 1), alone)
+    assert not np.allclose(poses("similar", 0), alone)
+
+
+def test_clamp_and_heuristic_stay_admissible(setup):
+    p, _ = setup()
+    lay = Layout.from_config(p.scene)
+    centre = np.array([0.0, lay.setback, lay.table_z + 0.03])
+    rng = np.random.default_rng(0)
+    inside = centre + np.array([0.0, -0.45, 0.1])
+    pos, moved = ev.clamp_to_region(inside, centre, p.views, lay, rng)
+    assert not moved and np.array_equal(pos, inside)
+    for far in ([0.5, -0.2, 0.1], [0.0, -0.1, 0.9], [0.0, -2.0, 0.0], [np.nan, 0.0, 0.0]):
+        pos, moved = ev.clamp_to_region(centre + np.array(far), centre, p.views, lay, rng)
+        assert moved and admissible(pos[None], centre, p.views, lay)[0]
+    h = ev.heuristic_position(centre, p.views, lay)
+    assert admissible(h[None], centre, p.views, lay)[0]
+    assert abs(h[0] - centre[0]) < 1e-9  # frontal: azimuth 0
+
+
+def test_bad_checkpoint_or_detector_fails_before_any_trial(setup, tmp_path, monkeypatch):
+    p, ck = setup()
+    ran = []
+    monkeypatch.setattr(ev, "_task", lambda args: ran.append(args))
+    compute = p.compute
+    with pytest.raises(MvpError, match="no checkpoint"):
+        ev.evaluate(p, tmp_path / "missing.pt", {}, compute)
+    other = p.model_copy(update={"model": p.model.model_copy(update={"width": 16})})
+    make_checkpoint(tmp_path / "other.pt", other)
+    with pytest.raises(MvpError, match=r"another model config.*model\.width"):
+        ev.evaluate(p, tmp_path / "other.pt", {}, compute)
+    bad = p.model_copy(
+        update={"evaluate": p.evaluate.model_copy(update={"detectors": ("graspnet",)})}
+    )
+    with pytest.raises(MvpError, match="evaluate.detectors"):
+        ev.evaluate(bad, ck, {}, compute)
+    assert ran == []
+
+
+def test_stage_end_to_end_on_a_tiny_profile(setup, tmp_path, params_file):
+    from stages.cli import app
+
+    params = params_file(
+        evaluate__trials=1,
+        evaluate__oracle_views=2,
+        evaluate__correlation_views=10,
+        evaluate__declutter_rounds=1,
+    )
+    p = load_params(params)
+    ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
+    optima = tmp_path / "optima.json"
+    optima.write_text("{}")
+    out = tmp_path / "out"
+    args = [
+        "evaluate",
+        "--checkpoint",
+        str(ck),
+        "--optima",
+        str(optima),
+        "--params",
+        str(params),
+        "--metrics",
+        str(out / "evaluate.json"),
+        "--report",
+        str(out / "evaluate.md"),
+        "--plots",
+        str(out / "plots"),
+    ]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "evaluate.json").read_text())
+    for det in ("antipodal", "tsdf"):
+        for g in ("similar", "novel"):
+            for meth in ev.METHODS:
+                row = m[det][g][meth]
+                assert set(row) == {"sr1", "sr5", "travel_m", "decision_s"}
+                assert 0.0 <= row["sr5"] <= 100.0 and row["sr1"] in (0.0, 100.0)
+        assert m["correlation"][det]["n_views"] == 10
+    assert m["antipodal"]["similar"]["oracle"]["decision_s"] > 0
+    assert m["declutter"]["initial"]["objects"] == 3
+    assert m["timing"]["mean_trial_s"] > 0
+    report = (out / "evaluate.md").read_text()
+    assert "| antipodal | **Optimized (MVPNet)** |" in report and "Table VIII" in report
+    pngs = sorted(x.name for x in (out / "plots").iterdir())
+    assert pngs == ["novel_000.png", "similar_000.png"]
+    assert not list(out.glob(".*tmp*"))
+
+    bad = CliRunner().invoke(app, [*args[:2], str(tmp_path / "nope.pt"), *args[3:]])
+    assert bad.exit_code == 2 and "no checkpoint" in bad.output

@@ -20,6 +20,7 @@ from pipeline.model.pointnet2 import (
     ball_query_naive,
     farthest_point_sample,
     farthest_point_sample_naive,
+    farthest_point_sample_torch,
     gather_points,
 )
 from pipeline.model.resnet import ResNet18, load_backbone
@@ -123,6 +124,7 @@ def test_fps_fast_agrees_with_naive():
     g = torch.Generator().manual_seed(1)
     xyz = torch.rand(3, 60, 3, generator=g)
     assert torch.equal(farthest_point_sample(xyz, 12), farthest_point_sample_naive(xyz, 12))
+    assert torch.equal(farthest_point_sample_torch(xyz, 12), farthest_point_sample_naive(xyz, 12))
 
 
 def test_fps_picks_spread_points_first():

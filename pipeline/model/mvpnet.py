@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from pipeline.config import ModelConfig
-from pipeline.model.pointnet2 import POINT_SCALE_M, PointNet2Encoder
+from pipeline.model.pointnet2 import POINT_SCALE_M, PointNet2Encoder, sampling_plan
 from pipeline.model.pointnext import PointNeXtEncoder
 from pipeline.model.resnet import ResNet18, load_backbone
 
@@ -213,7 +213,15 @@ class MVPNet(nn.Module):
         if self.centroid_token is not None:
             centroid = points.mean(dim=1)  # (B, 3) camera frame, metres
             xyz = (points - centroid.unsqueeze(1)) / POINT_SCALE_M  # (B, P, 3) shape-relative
-            groups += [enc(xyz) for enc in self.point_encoders]  # each (B, T_i, width)
+            plans: dict[tuple, list[torch.Tensor]] = {}  # one FPS plan per distinct levels
+            for enc in self.point_encoders:
+                stages = getattr(enc, "stages", None)
+                if stages is None:  # DP3-style MLP: no sampling
+                    groups.append(enc(xyz))  # (B, 1, width)
+                    continue
+                if stages not in plans:
+                    plans[stages] = sampling_plan(xyz, stages)
+                groups.append(enc(xyz, plans[stages]))  # (B, T_i, width)
             groups.append(self.centroid_token(centroid).unsqueeze(1))  # (B, 1, width)
         groups = [g + e for g, e in zip(groups, self.group_embedding, strict=True)]
         z = self.fusion(groups)  # (B, width)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -31,6 +32,21 @@ def farthest_point_sample(xyz: torch.Tensor, n: int) -> torch.Tensor:
     B, N, _ = xyz.shape
     if n > N:
         raise ValueError(f"farthest_point_sample: asked for {n} of {N} points")
+    if xyz.device.type == "cpu":
+        # fpsample's C++ FPS: the same sequence as the loop below (same start, same rule) at
+        # ~15x the speed on a CPU, where FPS is otherwise the encoders' main cost
+        import fpsample
+
+        pts = xyz.detach().to(torch.float32).numpy()
+        out = [fpsample.fps_sampling(pts[b], n, start_idx=0) for b in range(B)]
+        return torch.from_numpy(np.stack(out).astype(np.int64))
+    return farthest_point_sample_torch(xyz, n)
+
+
+@torch.no_grad()
+def farthest_point_sample_torch(xyz: torch.Tensor, n: int) -> torch.Tensor:
+    """Batched pure-torch FPS (the GPU path of :func:`farthest_point_sample`)."""
+    B, N, _ = xyz.shape
     idx = torch.zeros(B, n, dtype=torch.long, device=xyz.device)
     dist = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
     far = torch.zeros(B, dtype=torch.long, device=xyz.device)
@@ -144,10 +160,11 @@ class SetAbstraction(nn.Module):
         self.out_channels = stage.channels[-1]
 
     def forward(
-        self, xyz: torch.Tensor, feats: torch.Tensor | None
+        self, xyz: torch.Tensor, feats: torch.Tensor | None, fps: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         s = self.stage
-        fps = farthest_point_sample(xyz, s.npoint)  # (B, S)
+        if fps is None:
+            fps = farthest_point_sample(xyz, s.npoint)  # (B, S)
         centres = gather_points(xyz, fps)  # (B, S, 3)
         nbr = ball_query(xyz, centres, s.radius, s.nsample)  # (B, S, K)
         rel = (gather_points(xyz, nbr) - centres.unsqueeze(2)) / s.radius  # (B, S, K, 3)
@@ -166,6 +183,17 @@ class CentroidEmbedding(nn.Module):
 
     def forward(self, xyz: torch.Tensor) -> torch.Tensor:
         return self.net(xyz)  # (B, T, width)
+
+
+def sampling_plan(xyz: torch.Tensor, stages: tuple[SAStage, ...]) -> list[torch.Tensor]:
+    """FPS indices of every level, computed once: encoders with the same levels share them
+    (FPS is the encoders' main cost on a CPU and identical for identical inputs)."""
+    plan = []
+    for st in stages:
+        idx = farthest_point_sample(xyz, st.npoint)  # (B, S)
+        plan.append(idx)
+        xyz = gather_points(xyz, idx)  # (B, S, 3)
+    return plan
 
 
 def default_stages(centroids: int) -> tuple[SAStage, SAStage]:
@@ -192,10 +220,12 @@ class PointNet2Encoder(nn.Module):
             c = self.sa[-1].out_channels
         self.proj = nn.Linear(c, width)
         self.pos = CentroidEmbedding(width)
+        self.stages = tuple(stages)
         self.n_tokens = stages[-1].npoint
 
-    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
+    def forward(self, xyz: torch.Tensor, plan: list[torch.Tensor] | None = None) -> torch.Tensor:
+        plan = plan if plan is not None else sampling_plan(xyz, self.stages)
         feats = None
-        for sa in self.sa:
-            xyz, feats = sa(xyz, feats)  # (B, S, 3), (B, S, C)
+        for sa, fps in zip(self.sa, plan, strict=True):
+            xyz, feats = sa(xyz, feats, fps)  # (B, S, 3), (B, S, C)
         return self.proj(feats) + self.pos(xyz)  # (B, T, width)

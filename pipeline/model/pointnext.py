@@ -18,6 +18,7 @@ from pipeline.model.pointnet2 import (
     SetAbstraction,
     ball_query,
     gather_points,
+    sampling_plan,
     shared_mlp,
 )
 
@@ -87,12 +88,14 @@ class PointNeXtEncoder(nn.Module):
             )
         self.proj = nn.Linear(c, width)
         self.pos = CentroidEmbedding(width)
+        self.stages = tuple(stages)
         self.n_tokens = stages[-1].npoint
 
-    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
+    def forward(self, xyz: torch.Tensor, plan: list[torch.Tensor] | None = None) -> torch.Tensor:
+        plan = plan if plan is not None else sampling_plan(xyz, self.stages)
         feats = self.stem(xyz.transpose(1, 2)).transpose(1, 2)  # (B, P, C0)
-        for sa, blocks in zip(self.sa, self.blocks, strict=True):
-            xyz, feats = sa(xyz, feats)  # (B, S, 3), (B, S, C)
+        for sa, blocks, fps in zip(self.sa, self.blocks, plan, strict=True):
+            xyz, feats = sa(xyz, feats, fps)  # (B, S, 3), (B, S, C)
             for block in blocks:
                 feats = block(xyz, feats)  # (B, S, C)
         return self.proj(feats) + self.pos(xyz)  # (B, T, width)

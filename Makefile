@@ -6,7 +6,7 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export MUJOCO_GL := egl
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup repro paper test test-fast lint bench
+.PHONY: setup repro paper ablations test test-fast lint bench
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	./scripts/setup.sh
@@ -18,6 +18,9 @@ repro: $(STAMP)
 
 paper: $(STAMP)  ## the paper's profile (1500 views, 17k samples, 100 epochs, 1280x720)
 	python scripts/profile_args.py profiles/paper.yaml | xargs -d '\n' dvc exp run
+
+ablations: $(STAMP)  ## the paper's ablations (Tables II-VII) as dvc experiments -> reports/ablations.md
+	python scripts/ablations.py
 
 test: $(STAMP)
 	pytest -q

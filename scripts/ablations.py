@@ -1,0 +1,330 @@
+"""The paper's ablations (§IV-D, Tables II-VII) as DVC experiments -> ``reports/ablations.md``.
+
+Each variant changes only ``model.*`` keys, so DVC reruns ``train`` and ``evaluate`` and takes
+render .. samples from the cache.  Three axes, one table each (the paper's Economic Grasp /
+GraspNet pairs become one table per axis for our detector, ``--detector``, antipodal by default):
+
+* input modalities (Tables II-III): points + mask, w/o point cloud, w/o mask
+* point cloud encoders (Tables IV-V): PointNeXt + PointNet++, and each of them paired with DP3's
+  LayerNorm MLP encoder (the paper's "+ LayerNorm" rows; Point Transformer is not implemented)
+* network architecture (Tables VI-VII): w/o PointNet++, w/o PointNeXt, w/o Transformer (MLP fusion)
+
+The full model is one variant shared by all three tables.  Cells are SR-1 / SR-5 (percent) of the
+``optimized`` view (MVPNet's relook); the initial view's rates are given below each table.
+
+Modes:
+
+* default: ``dvc exp run -S ...`` per variant, one after another, in the workspace (robust; the
+  full model runs last, so the workspace ends on the baseline), each variant's
+  ``metrics/evaluate.json`` collected as soon as it finishes;
+* ``--queue [--jobs N]``: ``dvc exp run --queue`` for all, ``dvc queue start``, wait, and collect
+  from ``dvc exp show --json`` (each queued experiment runs in its own temporary copy);
+* ``--report-only``: rewrite the report from ``reports/ablations.json``;
+* ``--dry-run``: print the commands.
+
+Run from the repo root: ``python scripts/ablations.py`` (``make ablations``).  Extra params for every
+variant with ``--set train.epochs=4`` (repeatable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+BASE = {
+    "model.modalities": "points_mask",
+    "model.point_encoders": "pointnext_pointnet2",
+    "model.fusion": "transformer",
+}
+
+# axis -> (table title, [(variant id, row label, overrides of BASE)]); the full model is "full"
+AXES: dict[str, tuple[str, list[tuple[str, str, dict[str, str]]]]] = {
+    "modalities": (
+        "Ablation on input modalities (paper Tables II-III)",
+        [
+            ("full", "Point Cloud + Mask (Ours)", {}),
+            ("mask_only", "w/o Point Cloud", {"model.modalities": "mask"}),
+            ("points_only", "w/o Mask", {"model.modalities": "points"}),
+        ],
+    ),
+    "point_encoders": (
+        "Ablation on point cloud encoders (paper Tables IV-V)",
+        [
+            ("full", "PointNeXt + PointNet++ (Ours)", {}),
+            (
+                "pointnet2_mlp",
+                "PointNet++ + LayerNorm MLP",
+                {"model.point_encoders": "pointnet2_mlp"},
+            ),
+            (
+                "pointnext_mlp",
+                "PointNeXt + LayerNorm MLP",
+                {"model.point_encoders": "pointnext_mlp"},
+            ),
+        ],
+    ),
+    "architecture": (
+        "Ablation on network architecture (paper Tables VI-VII)",
+        [
+            ("full", "MVPNet (Ours)", {}),
+            ("no_pointnet2", "w/o PointNet++", {"model.point_encoders": "pointnext"}),
+            ("no_pointnext", "w/o PointNeXt", {"model.point_encoders": "pointnet2"}),
+            ("no_transformer", "w/o Transformer", {"model.fusion": "mlp"}),
+        ],
+    ),
+}
+GROUPS = ("similar", "novel")
+COLUMNS = [(g, k) for g in GROUPS for k in ("sr1", "sr5")]
+METRICS_FILE = "metrics/evaluate.json"
+
+
+def variants(only: list[str] | None = None) -> dict[str, dict[str, str]]:
+    """Unique variant id -> full ``model.*`` settings; the full model last.
+
+    ``only``: keep these ids (unknown ids raise SystemExit naming the valid ones).
+    """
+    out: dict[str, dict[str, str]] = {}
+    for _, rows in AXES.values():
+        for vid, _, over in rows:
+            out.setdefault(vid, {**BASE, **over})
+    full = out.pop("full")
+    out["full"] = full
+    if only:
+        unknown = sorted(set(only) - set(out))
+        if unknown:
+            raise SystemExit(f"ablations: unknown variant(s) {unknown}; choose from {list(out)}")
+        out = {k: v for k, v in out.items() if k in only}
+    return out
+
+
+def _cell(x: Any) -> float | None:
+    return float(x) if isinstance(x, int | float) and not isinstance(x, bool) else None
+
+
+def rates(metrics: dict | None, detector: str, method: str) -> dict[tuple[str, str], float | None]:
+    """{(group, "sr1"|"sr5"): percent or None} from one ``metrics/evaluate.json`` dict."""
+    out: dict[tuple[str, str], float | None] = {}
+    for g, k in COLUMNS:
+        try:
+            out[(g, k)] = _cell(metrics[detector][g][method][k])  # type: ignore[index]
+        except (KeyError, TypeError):
+            out[(g, k)] = None
+    return out
+
+
+def _fmt(x: float | None, best: bool) -> str:
+    if x is None:
+        return "–"
+    s = f"{x:.1f}"
+    return f"**{s}**" if best else s
+
+
+def ablation_tables(
+    results: dict[str, dict | None],
+    detector: str = "antipodal",
+    method: str = "optimized",
+    notes: dict[str, str] | None = None,
+) -> str:
+    """Markdown: one table per ablation axis, a row per variant, SR-1/SR-5 per object group.
+
+    ``results``: variant id -> its ``metrics/evaluate.json`` (None or missing: the run failed;
+    its cells read "–").  The best value of each column is bold (ties: all of them).
+    ``notes``: variant id -> a reason shown under the table (e.g. the failure message).
+    """
+    notes = notes or {}
+    lines = [
+        "# Ablations (paper §IV-D)",
+        "",
+        f"SR-1 / SR-5 in percent of the `{method}` view, detector `{detector}`; generated by "
+        "`scripts/ablations.py` from each experiment's `metrics/evaluate.json`.",
+    ]
+    for title, rows in AXES.values():
+        table = {vid: rates(results.get(vid), detector, method) for vid, _, _ in rows}
+        best = {
+            col: max((v[col] for v in table.values() if v[col] is not None), default=None)
+            for col in COLUMNS
+        }
+        lines += [
+            "",
+            f"## {title}",
+            "",
+            "| Variant | Similar SR-1 | Similar SR-5 | Novel SR-1 | Novel SR-5 |",
+            "|---|---|---|---|---|",
+        ]
+        for vid, label, _ in rows:
+            cells = [
+                _fmt(table[vid][c], table[vid][c] is not None and table[vid][c] == best[c])
+                for c in COLUMNS
+            ]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        init = rates(results.get("full"), detector, "initial")
+        if any(v is not None for v in init.values()):
+            lines += [
+                "",
+                "Initial view, no relook (full model's trials): "
+                + ", ".join(
+                    f"{g} SR-1 {_fmt(init[(g, 'sr1')], False)} / SR-5 "
+                    f"{_fmt(init[(g, 'sr5')], False)}"
+                    for g in GROUPS
+                )
+                + ".",
+            ]
+        missing = [
+            f"`{vid}`: {notes.get(vid, 'no metrics')}"
+            for vid, _, _ in rows
+            if results.get(vid) is None
+        ]
+        if missing:
+            lines += ["", "Missing: " + "; ".join(missing) + "."]
+    return "\n".join(lines) + "\n"
+
+
+# --- running -------------------------------------------------------------------------------
+
+
+def set_args(settings: dict[str, str], extra: list[str]) -> list[str]:
+    """``-S`` overrides.  The model keys go as ``++key=value`` (Hydra: add or override), since
+    params.yaml may leave them at their defaults and a plain ``key=value`` override of a key
+    the file lacks is refused ("Key 'modalities' is not in struct")."""
+    args: list[str] = []
+    for k, v in settings.items():
+        args += ["-S", f"++{k}={v}"]
+    for kv in extra:
+        args += ["-S", kv]
+    return args
+
+
+def _run(cmd: list[str], dry: bool) -> subprocess.CompletedProcess | None:
+    print("+ " + shlex.join(cmd), flush=True)
+    if dry:
+        return None
+    return subprocess.run(cmd, text=True)
+
+
+def run_sequential(
+    extra: list[str], dry: bool, only: list[str] | None = None
+) -> tuple[dict[str, dict | None], dict[str, str]]:
+    results: dict[str, dict | None] = {}
+    notes: dict[str, str] = {}
+    for vid, settings in variants(only).items():
+        t0 = time.perf_counter()
+        res = _run(
+            [
+                "dvc",
+                "exp",
+                "run",
+                "--name",
+                f"abl-{vid}-{int(time.time())}",
+                *set_args(settings, extra),
+            ],
+            dry,
+        )
+        if res is None:
+            continue
+        if res.returncode != 0:
+            results[vid], notes[vid] = None, f"dvc exp run exited {res.returncode}"
+            continue
+        results[vid] = json.loads(Path(METRICS_FILE).read_text())
+        print(f"ablation {vid}: {time.perf_counter() - t0:.0f} s", flush=True)
+    return results, notes
+
+
+def _find_named(node: Any, names: set[str], found: dict[str, dict]) -> None:
+    """Walk ``dvc exp show --json`` output; collect {exp name: its "data" dict}."""
+    if isinstance(node, dict):
+        if node.get("name") in names and isinstance(node.get("data"), dict):
+            found[node["name"]] = node["data"]
+        for v in node.values():
+            _find_named(v, names, found)
+    elif isinstance(node, list):
+        for v in node:
+            _find_named(v, names, found)
+
+
+def metrics_of(data: dict) -> dict | None:
+    """The evaluate metrics dict inside one experiment's ``data`` from ``dvc exp show --json``."""
+    entry = (data.get("metrics") or {}).get(METRICS_FILE) or {}
+    return entry.get("data")
+
+
+def run_queue(
+    extra: list[str], jobs: int, dry: bool, only: list[str] | None = None
+) -> tuple[dict[str, dict | None], dict[str, str]]:
+    tag = int(time.time())
+    names = {vid: f"abl-{vid}-{tag}" for vid in variants(only)}
+    for vid, settings in variants(only).items():
+        res = _run(
+            ["dvc", "exp", "run", "--queue", "--name", names[vid], *set_args(settings, extra)], dry
+        )
+        if res is not None and res.returncode != 0:
+            sys.exit(f"ablations: queueing {vid} failed (exit {res.returncode})")
+    _run(["dvc", "queue", "start", "--jobs", str(jobs)], dry)
+    if dry:
+        return {}, {}
+    while True:  # `dvc queue status` lists Queued / Running / Success / Failed tasks
+        out = subprocess.run(["dvc", "queue", "status"], capture_output=True, text=True).stdout
+        if not any(w in out for w in ("Queued", "Running")):
+            break
+        time.sleep(15)
+    show = subprocess.run(
+        ["dvc", "exp", "show", "--json"], capture_output=True, text=True, check=True
+    ).stdout
+    found: dict[str, dict] = {}
+    _find_named(json.loads(show), set(names.values()), found)
+    results: dict[str, dict | None] = {}
+    notes: dict[str, str] = {}
+    for vid, name in names.items():
+        results[vid] = metrics_of(found[name]) if name in found else None
+        if results[vid] is None:
+            notes[vid] = f"experiment {name} failed or has no {METRICS_FILE} (dvc queue logs)"
+    return results, notes
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--queue", action="store_true", help="dvc exp run --queue + dvc queue start")
+    ap.add_argument("--jobs", type=int, default=1, help="parallel queue workers (--queue)")
+    ap.add_argument(
+        "--set",
+        dest="extra",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra param for every variant (repeatable)",
+    )
+    ap.add_argument(
+        "--only", action="append", default=None, metavar="VARIANT", help="run only these ids"
+    )
+    ap.add_argument("--detector", default="antipodal")
+    ap.add_argument("--results", type=Path, default=Path("reports/ablations.json"))
+    ap.add_argument("--report", type=Path, default=Path("reports/ablations.md"))
+    ap.add_argument("--report-only", action="store_true", help="re-render from --results")
+    ap.add_argument("--dry-run", action="store_true")
+    a = ap.parse_args(argv)
+    if a.report_only:
+        saved = json.loads(a.results.read_text())
+        results, notes = saved["results"], saved.get("notes", {})
+    elif a.queue:
+        results, notes = run_queue(a.extra, a.jobs, a.dry_run, a.only)
+    else:
+        results, notes = run_sequential(a.extra, a.dry_run, a.only)
+    if a.dry_run:
+        return 0
+    a.results.parent.mkdir(parents=True, exist_ok=True)
+    a.results.write_text(json.dumps({"results": results, "notes": notes}, indent=1, sort_keys=True))
+    a.report.write_text(ablation_tables(results, a.detector, notes=notes))
+    print(
+        f"ablations: {sum(v is not None for v in results.values())}/{len(results)} variants "
+        f"-> {a.report}"
+    )
+    return 0 if all(v is not None for v in results.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

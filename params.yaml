@@ -38,6 +38,68 @@ render:
   scene_radius_m: 0.15
   scene_voxel_m: 0.006
   save_masks: false
+scoring:
+  quality: grasp          # registered name or package.module:function
+  repeats: 2              # detections per view (paper 5)
+  top_k: 10               # mean of the top-k grasp scores (paper 10)
+  friction_mu: 0.5
+  n_candidates: 256
+  approach_angles: 4
+  surface_points: 2000
+  visible_tol_m: 0.004
+optimum:
+  top_m: 64               # best views clustered (paper 800)
+  eps_scale: 1.5          # DBSCAN eps = eps_scale x median 4-NN distance of the top-M views
+  min_samples: 4
+samples:
+  count: 2000             # total samples (paper 17k)
+  test_fraction: 0.1
+  shard_size: 256
+  chunk_size: 1
+  n_points: 1024
+  mask_size: 96
+  dropout_max: 0.2
+  yaw_deg: 30.0
+  position_jitter_m: [-0.03, 0.03]
+  scale_range: [0.9, 1.1]
+  scale_levels: 3
+  rot_offset_deg: 3.0
+  depth_noise: false
+  distractors: 0
+  max_draws: 20
+model:
+  modalities: points_mask           # points_mask | points | mask
+  point_encoders: pointnext_pointnet2   # | pointnext | pointnet2 | pointnet2_mlp | pointnext_mlp
+  fusion: transformer               # | mlp
+  width: 128
+  layers: 2
+  heads: 4
+  centroids: 32
+  mask_base_width: 16
+  dropout: 0.0
+  backbone_checkpoint: null
+train:
+  epochs: 12
+  batch_size: 32
+  lr: 0.0005
+  backbone_lr: null       # null = train.lr (from scratch); 5e-6 with a pre-trained backbone
+  weight_decay: 0.0001
+  step_size: 20
+  gamma: 0.7
+  lambda_rot: 1.0
+  num_workers: 0
+  shuffle_buffer: 1024
+  device: cpu
+evaluate:
+  trials: 80              # per group (paper 250)
+  top_n: 5
+  oracle_views: 32
+  grip_force_n: 20.0
+  lift_m: 0.1
+  bootstrap: 2000
+  correlation_views: 200
+  declutter_rounds: 10
+  detectors: [antipodal, tsdf]
 compute:
   scheduler: local
   workers: 2

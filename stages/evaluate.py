@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages._common import ParamsOpt, clean_errors
+from stages._common import ParamsOpt, SchedulerOpt, WorkersOpt, clean_errors, compute_of
 
 
 @clean_errors
@@ -29,8 +29,8 @@ def evaluate(
         "plots/evaluate"
     ),
     params: ParamsOpt = Path("params.yaml"),
-    workers: Annotated[int | None, typer.Option(help="override compute.workers")] = None,
-    scheduler: Annotated[str | None, typer.Option(help="override compute.scheduler")] = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
 ) -> None:
     """Run the seeded trials and declutter rounds; write metrics, report and plots."""
     from pipeline.config import load_params
@@ -40,9 +40,7 @@ def evaluate(
     from pipeline.io import read_json
 
     p = load_params(params)
-    compute = p.compute.model_copy(
-        update={k: v for k, v in {"workers": workers, "scheduler": scheduler}.items() if v}
-    )
+    compute = compute_of(p, workers, scheduler)
     if not optima.is_file():
         raise MvpError(f"--optima {optima}: no such file; run `dvc repro optimum` first")
     try:

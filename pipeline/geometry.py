@@ -58,7 +58,7 @@ def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
 
 
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = WORLD_UP) -> np.ndarray:
     """OpenCV camera rotation (world <- camera) at ``eye`` looking at ``target`` with no roll.
 
     The camera x axis is horizontal and the image y axis points toward world -z.  Raises for a
@@ -67,7 +67,7 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     eye = np.asarray(eye, dtype=np.float64)
     z = np.asarray(target, dtype=np.float64) - eye
     z = z / np.linalg.norm(z, axis=-1, keepdims=True)
-    x = np.cross(z, WORLD_UP)
+    x = np.cross(z, up)
     n = np.linalg.norm(x, axis=-1, keepdims=True)
     if np.any(n < 1e-6):
         raise ValueError("look_at: viewing direction is vertical; no-roll orientation undefined")

@@ -93,7 +93,13 @@ def mean_quaternion(q: np.ndarray) -> np.ndarray:
 
 
 def reference_predictions(samples_path: Path | str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """The two reference predictors' (Δt (N, 3), Δq (N, 4)) on the test split."""
+    """Reference predictors' (Δt (N, 3), Δq (N, 4)) on the test split.
+
+    ``mean_delta``: the training-mean ΔT.  ``centroid_offset``: the mean training offset object
+    centre -> t_best (world frame, Eq. 1) placed at the observed cloud's centroid; it uses the
+    test camera's world pose, which the network never sees.  ``centroid_offset_camera``: the same
+    rule in the camera frame only (the network's information).
+    """
     tr = read_arrays(samples_path, "train", ("delta_t", "delta_q", "obj_pose", "p_cam_obj"))
     te = read_arrays(samples_path, "test", ("points", "cam_pose"))
     n = len(te["cam_pose"])
@@ -111,9 +117,20 @@ def reference_predictions(samples_path: Path | str) -> dict[str, tuple[np.ndarra
         dts[i], dqs[i] = geometry.delta_pose(
             t_cam, q_cam, t_best, geometry.target_orientation(t_best, centroid)
         )
+    # the same rule from the camera frame alone (what the network sees): mean training offset
+    # centroid -> t_best in camera coordinates, looking back at the centroid with camera -y up
+    tr_pts = read_arrays(samples_path, "train", ("points",))["points"]
+    cam_offset = (tr["delta_t"].astype(np.float64) - tr_pts.astype(np.float64).mean(axis=1)).mean(0)
+    c_te = te["points"].astype(np.float64).mean(axis=1)  # (N, 3)
+    dts_cam = c_te + cam_offset
+    up_cam = np.array([0.0, -1.0, 0.0])
+    dqs_cam = np.stack(
+        [geometry.matrix_to_quat(geometry.look_at(dts_cam[i], c_te[i], up_cam)) for i in range(n)]
+    )
     return {
         "mean_delta": (np.tile(mean_dt, (n, 1)), np.tile(mean_dq, (n, 1))),
         "centroid_offset": (dts, dqs),
+        "centroid_offset_camera": (dts_cam, dqs_cam),
     }
 
 
@@ -231,13 +248,17 @@ def train(
         name: pose_errors(dt_hat, dq_hat, dt_test["delta_t"], dt_test["delta_q"])
         for name, (dt_hat, dq_hat) in reference_predictions(samples_path).items()
     }
-    beats = all(te[k] < r[k] for r in refs.values() for k in ("trans_err_cm", "rot_err_deg"))
+    beats_each = {
+        name: all(te[k] < r[k] for k in ("trans_err_cm", "rot_err_deg")) for name, r in refs.items()
+    }
+    beats = all(beats_each.values())
     phash = params_hash(cfg_model, cfg_train)
     metrics = {
         "train": train_eval,
         "test": te,
         "reference": refs,
         "beats_references": bool(beats),
+        "beats_reference": beats_each,
         "epochs": cfg_train.epochs,
         "n_train": info.sizes["train"],
         "n_test": info.sizes["test"],

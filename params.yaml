@@ -35,8 +35,8 @@ render:
   n_views: 128
   n_points: 2048
   scene_points: 2048
-  scene_radius_m: 0.15
-  scene_voxel_m: 0.006
+  scene_radius_m: 0.3
+  scene_voxel_m: 0.01
   save_masks: false
 scoring:
   quality: grasp          # registered name or package.module:function

@@ -83,8 +83,8 @@ class SceneConfig(_Section):
 class CameraConfig(_Section):
     """A RealSense-D435-like pinhole (paper: 1280x720, vertical FOV ~42 deg)."""
 
-    width: int = Field(320, ge=16, le=8192)
-    height: int = Field(180, ge=16, le=8192)
+    width: int = Field(320, ge=16, le=16384)
+    height: int = Field(180, ge=16, le=16384)
     fovy_deg: float = Field(42.0, gt=1, lt=170)
     near_m: float = Field(0.03, gt=0)
     far_m: float = Field(3.0, gt=0)
@@ -122,8 +122,8 @@ class RenderConfig(_Section):
         2048, ge=16, description="fixed size of each stored per-view object cloud"
     )
     scene_points: int = Field(2048, ge=16, description="fixed size of each stored scene cloud")
-    scene_radius_m: float = Field(0.15, gt=0, description="keep scene points this near the object")
-    scene_voxel_m: float = Field(0.006, gt=0)
+    scene_radius_m: float = Field(0.3, gt=0, description="keep scene points this near the object")
+    scene_voxel_m: float = Field(0.01, gt=0)
     save_masks: bool = False
 
 

@@ -110,7 +110,7 @@ def test_walls_block_every_view(tmp_path, params_file):
 
 
 def test_resolution_beyond_gl(tmp_path, params_file):
-    p = params_file(camera__width=8192, camera__height=8192)
+    p = params_file(camera__width=16384, camera__height=16384)  # past llvmpipe's framebuffer limit
     _bad(tmp_path, p, "camera.width")
 
 

@@ -70,7 +70,7 @@ KEEP_CONTACTS = 32  # contacts expanded into approach angles (best first-pass sc
 WORK_VOXEL_M = 0.003  # contacts and support are computed on the cloud voxelised to this
 COLLISION_VOXEL_M = 0.005  # object collision cloud
 SCENE_VOXEL_M = 0.008  # a 12 mm finger cannot cross a plane sampled this densely unseen
-SCENE_REACH_M = 0.2  # scene points farther than this from the object centroid never collide
+SCENE_REACH_M = 0.3  # farther scene points never reach the hand, pre-grasp included
 TABLE_TOL_M = 0.002
 TABLE_CLEAR_M = 0.003  # fingertips are backed off to this height above the table
 MAX_DEPTH_SHIFT_M = gripper.FINGER_DEPTH_M / 2 - 0.005  # keeps the contact on the pads
@@ -460,11 +460,14 @@ def score_grasps(
         ],
         axis=-1,
     )[:, None, :]
-    scene_c = np.concatenate([centres, region_c], axis=1)
-    scene_h = np.concatenate([halves, region_h], axis=1)
+    # the scene (table, walls) must also clear the hand's whole approach from the pre-grasp,
+    # or physics fails the grasp before it closes (most failures were pregrasp collisions)
+    sw_c, sw_h = collision.sweep(centres, halves)
+    scene_c = np.concatenate([sw_c, region_c], axis=1)
+    scene_h = np.concatenate([sw_h, region_h], axis=1)
     hit |= collision.points_in_boxes(obs.coll_scene, flat, scene_c, scene_h)
     if obs.table is not None:
-        hit |= collision.below_plane(flat, centres, halves, obs.table, TABLE_TOL_M)
+        hit |= collision.below_plane(flat, sw_c, sw_h, obs.table, TABLE_TOL_M)
     local = _finger_samples(openings)  # (G, 12, 3)
     world = np.einsum("gij,gsj->gsi", flat[:, :3, :3], local) + flat[:, None, :3, 3]
     occ = np.mean(obs.zbuf.classify(world) == OCCLUDED, axis=1)
@@ -542,10 +545,11 @@ def score_grasps_naive(
             boxes = gripper.hand_boxes(opening)
             region = gripper.closing_region(opening)
             hit = any(_naive_inside(R.T @ (p - o), boxes) for p in obs.coll_obj)
-            hit = hit or any(_naive_inside(R.T @ (p - o), [*boxes, region]) for p in obs.coll_scene)
+            sweep = [gripper.swept(b) for b in boxes]
+            hit = hit or any(_naive_inside(R.T @ (p - o), [*sweep, region]) for p in obs.coll_scene)
             if obs.table is not None:
                 n, dd = obs.table
-                for b in boxes:
+                for b in sweep:
                     for corner in collision._CORNERS:
                         cw = R @ (np.array(b.center) + corner * np.array(b.half)) + o
                         hit = hit or float(n @ cw + dd) < -TABLE_TOL_M

@@ -36,6 +36,17 @@ def box_arrays(openings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c0 + a * (c1 - c0), h0 + a * (h1 - h0)
 
 
+def sweep(
+    centres: np.ndarray, halves: np.ndarray, back: float = gripper.PREGRASP_OFFSET_M
+) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (..., B, 3) extended ``back`` metres along -z: the approach from the pre-grasp
+    (vectorised :func:`gripper.swept`)."""
+    c, h = centres.copy(), halves.copy()
+    c[..., 2] -= back / 2
+    h[..., 2] += back / 2
+    return c, h
+
+
 def points_in_boxes(
     points: np.ndarray, poses: np.ndarray, centres: np.ndarray, halves: np.ndarray
 ) -> np.ndarray:

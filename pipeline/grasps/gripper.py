@@ -62,3 +62,10 @@ def closing_region(width: float) -> Box:
     """The volume swept between the pads when closing from ``width`` (grasp frame)."""
     w = float(np.clip(width, 0.0, MAX_OPENING_M))
     return Box((0.0, 0.0, 0.0), (w / 2, FINGER_WIDTH_M / 2, FINGER_DEPTH_M / 2))
+
+
+def swept(box: Box, back: float = PREGRASP_OFFSET_M) -> Box:
+    """The volume ``box`` sweeps on the approach from the pre-grasp (``back`` metres along -z)."""
+    cx, cy, cz = box.center
+    hx, hy, hz = box.half
+    return Box((cx, cy, cz - back / 2), (hx, hy, hz + back / 2))

@@ -84,7 +84,7 @@ train:
   lr: 0.0005
   backbone_lr: null       # null = train.lr (from scratch); 5e-6 with a pre-trained backbone
   weight_decay: 0.0001
-  step_size: 20
+  step_size: 3           # paper: x0.7 every 20 of 100 epochs; compressed to the 12 here
   gamma: 0.7
   lambda_rot: 1.0
   num_workers: 0

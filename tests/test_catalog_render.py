@@ -122,3 +122,14 @@ def test_unknown_param_key(tmp_path, params_file):
 def test_catalog_error_is_mvp_error(tmp_path):
     with pytest.raises(MvpError):
         build_catalog(ObjectsConfig(mesh_dir=str(tmp_path)))
+
+
+def test_voxelise_keeps_first_point_per_voxel():
+    from pipeline.render import voxelise
+
+    rng = np.random.default_rng(0)
+    pts = (rng.random((5000, 3)) * 0.3 - 0.1).astype(np.float32)
+    out = voxelise(pts, 0.02)
+    keys = np.floor(pts / 0.02).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    np.testing.assert_array_equal(out, pts[np.sort(first)])

@@ -26,6 +26,8 @@ stages:
       - data/views
       - pipeline/scoring.py
       - pipeline/quality
+      - pipeline/geometry.py
+      - pipeline/config.py
       - pipeline/grasps/antipodal.py
       - pipeline/grasps/collision.py
       - pipeline/grasps/gripper.py
@@ -44,6 +46,7 @@ stages:
       - data/views
       - data/scores
       - pipeline/optimum.py
+      - pipeline/config.py
     params:
       - optimum
     outs:
@@ -59,6 +62,7 @@ stages:
       - pipeline/render.py
       - pipeline/views.py
       - pipeline/geometry.py
+      - pipeline/config.py
       - pipeline/sim
       - ${objects.mesh_dir}
     params:
@@ -81,7 +85,10 @@ stages:
       - pipeline/model
       - pipeline/training.py
       - pipeline/dataset/loader.py
+      - pipeline/dataset/preprocess.py
       - pipeline/inference.py
+      - pipeline/geometry.py
+      - pipeline/config.py
     params:
       - seed
       - model
@@ -112,6 +119,7 @@ stages:
       - pipeline/render.py
       - pipeline/views.py
       - pipeline/geometry.py
+      - pipeline/config.py
       - pipeline/sim
       - ${objects.mesh_dir}
     params:

@@ -125,3 +125,16 @@ def yaw_quat(yaw: float) -> np.ndarray:
 def transform_points(points: np.ndarray, t: np.ndarray, R: np.ndarray) -> np.ndarray:
     """points (N, 3) in frame A -> frame B given the pose (t, R) of A in B."""
     return np.asarray(points) @ np.asarray(R).T + np.asarray(t)
+
+
+def voxelise(points: np.ndarray, voxel: float) -> np.ndarray:
+    """First point of each occupied ``voxel``-metre cell, in input order (deterministic)."""
+    if len(points) == 0:
+        return points
+    keys = np.floor(points / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    # one int64 per voxel: a 1-D unique is ~4x faster than np.unique(axis=0) on rows
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    return points[np.sort(first)]

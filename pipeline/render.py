@@ -19,6 +19,7 @@ import numpy as np
 
 from pipeline.config import CameraConfig, ComputeConfig, Params, RenderConfig, SceneConfig
 from pipeline.errors import MvpError
+from pipeline.geometry import voxelise
 from pipeline.sim.camera import Intrinsics, backproject
 from pipeline.sim.catalog import CatalogObject
 
@@ -102,19 +103,6 @@ def fixed_rows(points: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np
         points, m = points[keep], n
     out[:m] = points
     return out, m
-
-
-def voxelise(points: np.ndarray, voxel: float) -> np.ndarray:
-    """First point of each occupied voxel, in input order (deterministic)."""
-    if len(points) == 0:
-        return points
-    keys = np.floor(points / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    # one int64 per voxel: a 1-D unique is ~4x faster than np.unique(axis=0) on rows
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-    _, first = np.unique(flat, return_index=True)
-    return points[np.sort(first)]
 
 
 def split_observation(

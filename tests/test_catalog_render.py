@@ -125,7 +125,7 @@ def test_catalog_error_is_mvp_error(tmp_path):
 
 
 def test_voxelise_keeps_first_point_per_voxel():
-    from pipeline.render import voxelise
+    from pipeline.geometry import voxelise
 
     rng = np.random.default_rng(0)
     pts = (rng.random((5000, 3)) * 0.3 - 0.1).astype(np.float32)

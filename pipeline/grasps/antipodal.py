@@ -48,6 +48,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.config import ScoringConfig
 from pipeline.errors import MvpError
+from pipeline.geometry import voxelise
 from pipeline.grasps import collision, gripper
 from pipeline.grasps.types import Grasps
 
@@ -156,18 +157,6 @@ def _check_cloud(name: str, pts: np.ndarray) -> np.ndarray:
     return pts.astype(np.float32)
 
 
-def _voxel(points: np.ndarray, size: float) -> np.ndarray:
-    """First point per voxel of ``size`` metres, in input order (deterministic)."""
-    if len(points) == 0:
-        return points
-    k = np.floor(points / size).astype(np.int64)
-    k -= k.min(axis=0)
-    span = k.max(axis=0) + 1
-    key = (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
-    _, first = np.unique(key, return_index=True)
-    return points[np.sort(first)]
-
-
 def estimate_normals(points: np.ndarray) -> np.ndarray:
     """(N, 3) camera-frame points -> (N, 3) float32 unit normals facing the camera.
 
@@ -262,7 +251,7 @@ def prepare(
         table = (n / norm, float(table[1]) / norm)
     if len(obj) < MIN_POINTS:
         return None
-    work = _voxel(obj, WORK_VOXEL_M)
+    work = voxelise(obj, WORK_VOXEL_M)
     if len(work) < MIN_POINTS // 2:
         return None
     centroid = obj.mean(axis=0)
@@ -272,8 +261,8 @@ def prepare(
     return Observation(
         points=work,
         normals=estimate_normals(work),
-        coll_obj=_voxel(obj, COLLISION_VOXEL_M),
-        coll_scene=_voxel(near_scene, SCENE_VOXEL_M),
+        coll_obj=voxelise(obj, COLLISION_VOXEL_M),
+        coll_scene=voxelise(near_scene, SCENE_VOXEL_M),
         zbuf=build_zbuffer(obj, scene),
         table=table,
         n_ref=max(float(n_ref), 1.0),

@@ -4,7 +4,8 @@ Run from the repo root: ``python benchmarks/render.py``.  The last line is a JSO
 ``views_per_s`` (stage, one process), ``stage_vs_bare`` (stage ÷ a bare depth+segmentation
 ``mujoco.Renderer`` loop over the same scene, resolution and camera poses, same process;
 target >= 0.8) and ``speedup_2_workers`` (``render_all`` on a 2-worker LocalCluster ÷ 1 worker,
-each leg >= 30 s; target >= 1.7).
+each leg >= 30 s; target >= 1.7); ``stage_vs_bare_1280x720`` the same ratio at the paper's
+resolution.
 """
 
 from __future__ import annotations
@@ -74,6 +75,21 @@ def main() -> None:
         stage.append(n_views / (time.perf_counter() - t))
     stage_vps = float(np.median(stage))
     print(f"bare loop {bare:.1f} views/s, stage {stage_vps:.1f} views/s (one process)")
+    # the same ratio at the paper's 1280x720 (64 views: a few seconds per leg)
+    hi = params.model_copy(
+        update={
+            "camera": params.camera.model_copy(update={"width": 1280, "height": 720}),
+            "render": params.render.model_copy(update={"n_views": 64}),
+        }
+    )
+    bare_hi = np.median([bare_loop(hi, obj, 64) for _ in range(3)])
+    stage_hi = []
+    for _ in range(3):
+        t = time.perf_counter()
+        render_object(obj, hi)
+        stage_hi.append(64 / (time.perf_counter() - t))
+    stage_hi_vps = float(np.median(stage_hi))
+    print(f"1280x720: bare loop {bare_hi:.1f} views/s, stage {stage_hi_vps:.1f} views/s")
 
     # 2 workers vs 1: each leg renders enough objects to last >= 30 s
     per_obj = n_views / stage_vps
@@ -95,6 +111,8 @@ def main() -> None:
         "speedup_2_workers": round(legs[1] / legs[2], 3),
         "leg_s": {str(k): round(v, 1) for k, v in legs.items()},
         "resolution": [params.camera.width, params.camera.height],
+        "stage_vs_bare_1280x720": round(stage_hi_vps / float(bare_hi), 3),
+        "views_per_s_1280x720": round(stage_hi_vps, 2),
     }
     print(json.dumps(result))
 

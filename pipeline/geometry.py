@@ -82,8 +82,14 @@ def pose_to_vec(t: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 
 def cv_to_mujoco_quat(q_cv: np.ndarray) -> np.ndarray:
-    """OpenCV camera orientation -> MuJoCo camera orientation (looks along -z, y up)."""
-    return matrix_to_quat(quat_to_matrix(q_cv) @ CV_FROM_MJ)
+    """OpenCV camera orientation -> MuJoCo camera orientation (looks along -z, y up).
+
+    R_mj = R_cv @ diag(1, -1, -1), i.e. q_cv * (0, 1, 0, 0): (w, x, y, z) -> (-x, w, z, -y),
+    sign-canonicalised (w >= 0) as :func:`matrix_to_quat` returns.
+    """
+    w, x, y, z = np.asarray(q_cv, dtype=np.float64)
+    q = np.array([-x, w, z, -y]) / np.sqrt(w * w + x * x + y * y + z * z)
+    return -q if q[0] < 0 else q
 
 
 def target_orientation(t_best: np.ndarray, t_obj: np.ndarray) -> np.ndarray:
@@ -134,7 +140,14 @@ def voxelise(points: np.ndarray, voxel: float) -> np.ndarray:
     keys = np.floor(points / voxel).astype(np.int64)
     keys -= keys.min(axis=0)
     span = keys.max(axis=0) + 1
-    # one int64 per voxel: a 1-D unique is ~4x faster than np.unique(axis=0) on rows
+    # one int64 per voxel: a 1-D key is ~4x faster than np.unique(axis=0) on rows
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-    _, first = np.unique(flat, return_index=True)
+    n, cells = len(points), int(np.prod(span))
+    if cells <= max(16 * n, 1 << 16):
+        # dense grid: the smallest input index per cell, O(n) instead of a sort
+        first = np.full(cells, n, dtype=np.int64)
+        np.minimum.at(first, flat, np.arange(n))
+        first = first[first < n]
+    else:
+        _, first = np.unique(flat, return_index=True)
     return points[np.sort(first)]

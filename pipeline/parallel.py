@@ -30,6 +30,12 @@ WORKER_ENV = {
 }
 
 
+MALLOC_ENV = {
+    "MALLOC_TRIM_THRESHOLD_": str(64 << 20),  # glibc: keep up to 64 MB of freed heap
+    "MALLOC_MMAP_THRESHOLD_": str(16 << 20),  # mmap only allocations over 16 MB
+}
+
+
 def set_worker_env() -> None:
     """Set the per-process environment (idempotent; call before importing mujoco)."""
     for k, v in WORKER_ENV.items():
@@ -57,14 +63,21 @@ def map_items(
 
     cluster = None
     if compute.scheduler == "local":
-        cluster = LocalCluster(
-            n_workers=compute.workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            env=dict(WORKER_ENV),
-            silence_logs=logging.ERROR,
-        )
+        import dask
+
+        # dask's nanny spawns workers with MALLOC_TRIM_THRESHOLD_=65536, and setting any glibc
+        # malloc threshold turns its dynamic mmap threshold off: every numpy temporary over
+        # 128 kB is then a fresh mmap that page-faults, and the render stage ran 1.7x slower in a
+        # worker than in a plain process (measured).  A 16 MB mmap threshold restores it.
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": MALLOC_ENV}):
+            cluster = LocalCluster(
+                n_workers=compute.workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                env=dict(WORKER_ENV),
+                silence_logs=logging.ERROR,
+            )
         client = Client(cluster)
     else:
         client = Client(compute.scheduler)

@@ -19,8 +19,7 @@ import numpy as np
 
 from pipeline.config import CameraConfig, ComputeConfig, Params, RenderConfig, SceneConfig
 from pipeline.errors import MvpError
-from pipeline.geometry import voxelise
-from pipeline.sim.camera import Intrinsics, backproject
+from pipeline.sim.camera import Intrinsics
 from pipeline.sim.catalog import CatalogObject
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -45,7 +44,14 @@ class Observation:
 
 
 class ViewRenderer:
-    """Offscreen depth + segmentation (+ RGB) of one compiled scene at the ``view`` camera."""
+    """Offscreen depth + segmentation (+ RGB) of one compiled scene at the ``view`` camera.
+
+    Depth and segmentation come from one pass: MuJoCo's segmentation pass (flat ID colours, no
+    lighting) fills the depth buffer too, and one ``mjr_readPixels`` reads both, where
+    ``mujoco.Renderer`` renders and synchronises twice (llvmpipe rasterises at the read).  The
+    depth buffer is linearised exactly as ``mujoco.Renderer`` does (``tests/test_camera.py``
+    checks it against analytic geometry).  RGB, when asked for, is a separate lit pass.
+    """
 
     def __init__(self, model, camera: CameraConfig, rgb: bool = False):
         import mujoco
@@ -56,18 +62,61 @@ class ViewRenderer:
         self.model = model
         self.data = mujoco.MjData(model)
         self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, names.CAMERA)
+        self.width, self.height = camera.width, camera.height
+        self._gl = self._ctx = None
         try:
-            self.renderer = mujoco.Renderer(model, camera.height, camera.width)
+            if camera.width > model.vis.global_.offwidth or (
+                camera.height > model.vis.global_.offheight
+            ):
+                raise ValueError("camera larger than the model's offscreen buffer")
+            self._gl = mujoco.GLContext(camera.width, camera.height)
+            self._gl.make_current()
+            self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+            self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+            self._rect = mujoco.MjrRect(0, 0, camera.width, camera.height)
+            self._check_buffer()
         except Exception as err:  # GL context or framebuffer too small
+            self.close()
             raise MvpError(
                 f"camera.width x camera.height = {camera.width}x{camera.height}: the GL context "
                 f"cannot render at this size ({err}); lower the resolution"
             ) from None
+        self._scene = mujoco.MjvScene(model, maxgeom=max(1000, 2 * model.ngeom))
+        self._opt = mujoco.MjvOption()
+        self._cam = mujoco.MjvCamera()
+        self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._cam.fixedcamid = self.cam_id
+        extent = model.stat.extent
+        near, far = model.vis.map.znear * extent, model.vis.map.zfar * extent
+        # OpenGL depth in [0, 1] -> metric z (as mujoco.Renderer, in float64)
+        self._c = -0.5 * (-(far + near) / (far - near)) - 0.5
+        self._d = -0.5 * (-(2.0 * far * near) / (far - near))
+        self._rgb_buf = np.empty((camera.height, camera.width, 3), np.uint8)
+        self._depth_buf = np.empty((camera.height, camera.width), np.float32)
         self.rgb = rgb
         mujoco.mj_forward(model, self.data)
 
+    def _check_buffer(self) -> None:
+        """The offscreen framebuffer really holds width x height (MuJoCo clips silently)."""
+        if self._ctx.offWidth < self.width or self._ctx.offHeight < self.height:
+            raise ValueError(f"offscreen framebuffer is {self._ctx.offWidth}x{self._ctx.offHeight}")
+
     def close(self) -> None:
-        self.renderer.close()
+        if self._ctx is not None:
+            if self._gl is not None:
+                self._gl.make_current()
+            self._ctx.free()
+            self._ctx = None
+        if self._gl is not None:
+            self._gl.free()
+            self._gl = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
 
     def set_camera(self, pose7: np.ndarray) -> None:
         """Place the camera at an OpenCV pose (position + w-x-y-z, world)."""
@@ -81,16 +130,37 @@ class ViewRenderer:
     def render(self, pose7: np.ndarray) -> Observation:
         mj = self.mujoco
         self.set_camera(pose7)
-        r = self.renderer
-        r.update_scene(self.data, camera=self.cam_id)
-        r.enable_depth_rendering()
-        depth = r.render().astype(np.float32)
-        r.disable_depth_rendering()
-        r.enable_segmentation_rendering()
-        seg = r.render()
-        r.disable_segmentation_rendering()
-        geom = np.where(seg[..., 1] == int(mj.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
-        rgb = r.render().copy() if self.rgb else None
+        self._gl.make_current()
+        scn = self._scene
+        mj.mjv_updateScene(
+            self.model, self.data, self._opt, None, self._cam, mj.mjtCatBit.mjCAT_ALL.value, scn
+        )
+        flags = scn.flags.copy()
+        scn.flags[mj.mjtRndFlag.mjRND_SEGMENT] = True
+        scn.flags[mj.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            mj.mjr_render(self._rect, scn, self._ctx)
+            mj.mjr_readPixels(self._rgb_buf, self._depth_buf, self._rect, self._ctx)
+        finally:
+            np.copyto(scn.flags, flags)
+        depth = (self._d / (self._depth_buf[::-1].astype(np.float64) + self._c)).astype(np.float32)
+        # segmentation colour -> segid + 1 (0 = background) -> geom id (-1 for non-geoms)
+        rgb = self._rgb_buf[::-1]
+        lut = np.full(max(256, scn.ngeom + 2), -1, np.int32)  # beyond ngeom: -1
+        for g in scn.geoms[: scn.ngeom]:
+            if g.segid != -1 and g.objtype == int(mj.mjtObj.mjOBJ_GEOM):
+                lut[g.segid + 1] = g.objid
+        if scn.ngeom < 255:  # ids fit the red channel (green and blue are 0)
+            geom = lut[rgb[..., 0]]
+        else:
+            ids = rgb.astype(np.int32)
+            segid = ids[..., 0] | (ids[..., 1] << 8) | (ids[..., 2] << 16)
+            geom = lut[np.minimum(segid, len(lut) - 1)]
+        rgb = None
+        if self.rgb:
+            mj.mjr_render(self._rect, scn, self._ctx)
+            mj.mjr_readPixels(self._rgb_buf, None, self._rect, self._ctx)
+            rgb = self._rgb_buf[::-1].copy()
         return Observation(depth=depth, geom=geom, rgb=rgb)
 
 
@@ -105,6 +175,91 @@ def fixed_rows(points: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np
     return out, m
 
 
+_TABLES: dict[int, np.ndarray] = {}
+
+
+def _first_table(size: int) -> np.ndarray:
+    """A reusable int32 lookup table of ``size`` entries (contents undefined; callers reset the
+    entries they touch)."""
+    if size not in _TABLES:
+        _TABLES.clear()
+        _TABLES[size] = np.empty(size, dtype=np.int32)
+    return _TABLES[size]
+
+
+def split_observations(
+    depth: np.ndarray,
+    geom: np.ndarray,
+    K: Intrinsics,
+    object_geoms: np.ndarray,
+    centres_cam: np.ndarray,
+    cfg: RenderConfig,
+    far: float,
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """Object and scene clouds (camera frame, unpadded) and object masks of B views at once.
+
+    ``depth``, ``geom``: (B, H, W) as :class:`Observation`; ``centres_cam``: (B, 3) the object
+    centre in each camera.  The object cloud holds every object pixel, in row-major pixel order.
+    The scene cloud (non-object pixels within ``render.scene_radius_m`` of the centre) is
+    voxelised at ``render.scene_voxel_m`` exactly as :func:`pipeline.geometry.voxelise` (first
+    point per cell of the same grid, input order), and back-projected from a pixel grid of
+    stride ``s`` such that one voxel at the farthest scene depth of the view still spans ``2 s``
+    pixels (two samples per voxel: surfaces seen at a grazing angle, like the side walls from
+    a frontal view, keep most of their voxels -- ``tests/test_camera.py``; one sample per voxel
+    lost 42 % of them).  At 320x180 that stride is 1; at 1280x720 about 4.
+    """
+    b = len(depth)
+    geoms = np.asarray(object_geoms)
+    mask = geom == geoms[0] if len(geoms) == 1 else np.isin(geom, geoms)
+    c = np.asarray(centres_cam, dtype=np.float64).reshape(b, 3)
+
+    def cloud(sel: np.ndarray, d: np.ndarray, s: int):
+        # flatnonzero + divmod: ~8x faster than a 3-D np.nonzero
+        i = np.flatnonzero(sel)
+        h, w = sel.shape[1:]
+        bi, rem = np.divmod(i, h * w)
+        v, u = np.divmod(rem, w)
+        z = d.ravel()[i].astype(np.float64)
+        pts = np.stack([(u * s - K.cx) * (z / K.fx), (v * s - K.cy) * (z / K.fy), z], axis=-1)
+        return bi, pts
+
+    bi, pts = cloud(mask, depth, 1)
+    cuts = np.cumsum(np.bincount(bi, minlength=b))[:-1]
+    objs = np.split(pts.astype(np.float32), cuts)
+
+    r, vox = cfg.scene_radius_m, cfg.scene_voxel_m
+    span = int(np.ceil(2 * r / vox)) + 3
+    table = _first_table(span**3)
+    scenes = []
+    for j in range(b):
+        # per view, in float32 and on the strided grid: few, small temporaries (allocation of
+        # large ones dominated the cost)
+        cx, cy, cz = (float(x) for x in c[j])
+        s = max(1, int(vox * min(K.fx, K.fy) / (2.0 * max(cz + r, 1e-3))))
+        d, g = depth[j, ::s, ::s], geom[j, ::s, ::s]
+        # beyond cz + r is also nearer than the far plane (cz + r < far for admissible views)
+        sel = (g >= 0) & (np.abs(d - np.float32(cz)) <= np.float32(r))
+        sel &= ~(g == geoms[0] if len(geoms) == 1 else np.isin(g, geoms))
+        v, u = np.divmod(np.flatnonzero(sel), sel.shape[1])
+        z = d[v, u]
+        x = (u * s - np.float32(K.cx)) * (z / np.float32(K.fx))
+        y = (v * s - np.float32(K.cy)) * (z / np.float32(K.fy))
+        near = np.flatnonzero((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2 <= r * r)
+        pts = np.stack([x[near], y[near], z[near]], axis=-1).astype(np.float32)
+        # voxelise on voxelise()'s grid (floor(p / voxel)): the first point of each cell is
+        # the one whose index survives a minimum over its cell, in a lookup table (1 MB,
+        # cache-resident) of which only the touched entries are reset: no sort, no scan
+        k = np.floor(pts / np.float32(vox)).astype(np.int32) - (
+            np.floor((c[j] - r) / vox).astype(np.int32) - 1
+        )
+        f = (k[:, 0] * span + k[:, 1]) * span + k[:, 2]
+        idx = np.arange(len(f), dtype=np.int32)
+        table[f] = len(f)
+        np.minimum.at(table, f, idx)
+        scenes.append(pts[table[f] == idx])
+    return objs, scenes, mask
+
+
 def split_observation(
     obs: Observation,
     K: Intrinsics,
@@ -113,13 +268,11 @@ def split_observation(
     cfg: RenderConfig,
     far: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Object cloud, scene cloud (both camera frame, unpadded) and the object mask."""
-    mask = np.isin(obs.geom, object_geoms)
-    hit = (obs.geom >= 0) & (obs.depth < far * 0.999)
-    obj = backproject(obs.depth, K, mask)
-    scene = backproject(obs.depth, K, hit & ~mask)
-    near = np.linalg.norm(scene - centre_cam, axis=1) <= cfg.scene_radius_m
-    return obj, voxelise(scene[near], cfg.scene_voxel_m), mask
+    """One view of :func:`split_observations`: object cloud, scene cloud and object mask."""
+    objs, scenes, mask = split_observations(
+        obs.depth[None], obs.geom[None], K, object_geoms, np.asarray(centre_cam)[None], cfg, far
+    )
+    return objs[0], scenes[0], mask[0]
 
 
 def canonical_pose(obj: CatalogObject, scene: SceneConfig, camera: CameraConfig) -> np.ndarray:
@@ -170,16 +323,26 @@ def render_object(obj: CatalogObject, params: Params) -> dict[str, Any]:
     scn_cnt = np.zeros(n, np.int32)
     masks = np.zeros((n, K.height, K.width), np.uint8) if cfg.save_masks else None
     vr = ViewRenderer(model, params.camera)
+    batch = max(1, min(32, n, (64 << 20) // (8 * K.height * K.width)))  # <= 64 MB of frames
+    depth = np.empty((batch, K.height, K.width), np.float32)
+    geom = np.empty((batch, K.height, K.width), np.int32)
+    centres = np.empty((batch, 3))
     try:
-        for k in range(n):
-            R = quat_to_matrix(poses[k, 3:])
-            centre_cam = R.T @ (pose[:3] - poses[k, :3])
-            obs = vr.render(poses[k])
-            o, s, m = split_observation(obs, K, geoms, centre_cam, cfg, params.camera.far_m)
-            obj_pts[k], obj_cnt[k] = fixed_rows(o, cfg.n_points, rng)
-            scn_pts[k], scn_cnt[k] = fixed_rows(s, cfg.scene_points, rng)
-            if masks is not None:
-                masks[k] = m
+        for k0 in range(0, n, batch):
+            ks = range(k0, min(n, k0 + batch))
+            for j, k in enumerate(ks):
+                obs = vr.render(poses[k])
+                depth[j], geom[j] = obs.depth, obs.geom
+                centres[j] = quat_to_matrix(poses[k, 3:]).T @ (pose[:3] - poses[k, :3])
+            b = len(ks)
+            objs, scenes, ms = split_observations(
+                depth[:b], geom[:b], K, geoms, centres[:b], cfg, params.camera.far_m
+            )
+            for j, k in enumerate(ks):
+                obj_pts[k], obj_cnt[k] = fixed_rows(objs[j], cfg.n_points, rng)
+                scn_pts[k], scn_cnt[k] = fixed_rows(scenes[j], cfg.scene_points, rng)
+                if masks is not None:
+                    masks[k] = ms[j]
     finally:
         vr.close()
     arrays = {

@@ -71,3 +71,71 @@ def test_render_rows_are_top_down():
     vr.close()
     rows = np.nonzero((obs.geom >= 0).any(axis=1))[0]
     assert rows.max() < 180
+
+
+def test_one_pass_matches_mujoco_renderer():
+    """Depth and segmentation from the single ID pass equal mujoco.Renderer's two passes."""
+    model = _scene(
+        '<geom type="box" size="2 0.01 2" pos="0 0.8 0"/>'
+        '<geom type="sphere" size="0.1" pos="0.05 0.5 0"/>'
+    )
+    pose = _pose([0.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    vr = ViewRenderer(model, CAM)
+    obs = vr.render(pose)
+    vr.close()
+    r = mujoco.Renderer(model, CAM.height, CAM.width)
+    data = mujoco.MjData(model)
+    from pipeline.geometry import cv_to_mujoco_quat
+
+    model.cam_pos[0], model.cam_quat[0] = pose[:3], cv_to_mujoco_quat(pose[3:])
+    mujoco.mj_forward(model, data)
+    r.update_scene(data, camera=0)
+    r.enable_depth_rendering()
+    depth = r.render().copy()
+    r.disable_depth_rendering()
+    r.enable_segmentation_rendering()
+    seg = r.render().copy()
+    r.close()
+    np.testing.assert_allclose(obs.depth, depth, rtol=1e-6)
+    geom = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+    np.testing.assert_array_equal(obs.geom, geom)
+    assert {0, 1} <= set(np.unique(obs.geom))
+
+
+def test_batched_split_matches_full_resolution():
+    """The render stage's batched split: the object cloud is every object pixel; the strided
+    scene cloud is voxelise()'d points of the full cloud's cells, and misses few of them."""
+    from pipeline.config import RenderConfig
+    from pipeline.geometry import voxelise
+    from pipeline.render import split_observations
+
+    model = _scene(
+        '<geom type="box" size="2 0.01 2" pos="0 0.7 0"/>'
+        '<geom type="box" size="2 2 0.01" pos="0 0 -0.12"/>'
+        '<geom type="box" size="0.03 0.03 0.06" pos="0 0.45 -0.05"/>'
+    )
+    K = Intrinsics.from_config(CAM)
+    cfg = RenderConfig(scene_radius_m=0.3, scene_voxel_m=0.01)
+    poses = [_pose([x, 0.0, 0.05], [0.0, 0.45, -0.05]) for x in (-0.1, 0.0, 0.15)]
+    vr = ViewRenderer(model, CAM)
+    obs = [vr.render(p) for p in poses]
+    vr.close()
+    from pipeline.geometry import quat_to_matrix
+
+    centres = np.array(
+        [quat_to_matrix(p[3:]).T @ (np.array([0.0, 0.45, -0.05]) - p[:3]) for p in poses]
+    )
+    depth = np.stack([o.depth for o in obs])
+    geom = np.stack([o.geom for o in obs])
+    objs, scenes, masks = split_observations(depth, geom, K, np.array([2]), centres, cfg, 10.0)
+    for j, o in enumerate(obs):
+        np.testing.assert_array_equal(masks[j], o.geom == 2)
+        np.testing.assert_allclose(objs[j], backproject(o.depth, K, o.geom == 2), atol=1e-6)
+        full = backproject(o.depth, K, (o.geom >= 0) & (o.geom != 2))
+        full = full[np.linalg.norm(full - centres[j], axis=1) <= cfg.scene_radius_m]
+        ref = {tuple(c) for c in np.floor(voxelise(full, 0.01) / 0.01).astype(int)}
+        got = [tuple(c) for c in np.floor(scenes[j] / np.float32(0.01)).astype(int)]
+        assert len(got) == len(set(got))  # one point per cell
+        # float32 vs float64 back-projection may move a boundary point to the next cell
+        assert len(set(got) - ref) <= 0.01 * len(got), (len(set(got) - ref), len(got))
+        assert len(set(got) & ref) >= 0.8 * len(ref), (len(got), len(ref))

@@ -110,7 +110,7 @@ def test_walls_block_every_view(tmp_path, params_file):
 
 
 def test_resolution_beyond_gl(tmp_path, params_file):
-    p = params_file(camera__width=16384, camera__height=16384)  # past llvmpipe's framebuffer limit
+    p = params_file(camera__width=16400, camera__height=16400)  # past GL's 16384 limit
     _bad(tmp_path, p, "camera.width")
 
 

@@ -50,6 +50,8 @@ def build_spec(
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10.0
+    # no multisampling: averaged ID colours at silhouettes would read as other geoms' ids
+    spec.visual.quality.offsamples = 0
     spec.visual.global_.offwidth = int(camera.width)
     spec.visual.global_.offheight = int(camera.height)
     # znear/zfar are fractions of stat.extent: pin the extent to 1 m so they read in metres

@@ -48,11 +48,11 @@ scoring:
   surface_points: 2000
   visible_tol_m: 0.004
 optimum:
-  top_m: 64               # best views clustered (paper 800)
+  top_m: 16               # best views clustered (paper 800 of 1500; see README: 64 of 128 gave weak labels)
   eps_scale: 1.5          # DBSCAN eps = eps_scale x median 4-NN distance of the top-M views
   min_samples: 4
 samples:
-  count: 2000             # total samples (paper 17k)
+  count: 3000             # total samples (paper 17k)
   test_fraction: 0.1
   shard_size: 256
   chunk_size: 1
@@ -65,6 +65,10 @@ samples:
   scale_levels: 3
   rot_offset_deg: 3.0
   depth_noise: false
+  rgb: false              # also store the randomised RGB frame (lighting and colours touch only RGB)
+  light_intensity: [0.3, 0.9]
+  light_dir_deg: 20.0
+  colour_jitter: 0.25
   distractors: 0
   max_draws: 20
 model:
@@ -79,12 +83,12 @@ model:
   dropout: 0.0
   backbone_checkpoint: null
 train:
-  epochs: 12
+  epochs: 8
   batch_size: 32
   lr: 0.0005
   backbone_lr: null       # null = train.lr (from scratch); 5e-6 with a pre-trained backbone
   weight_decay: 0.0001
-  step_size: 3           # paper: x0.7 every 20 of 100 epochs; compressed to the 12 here
+  step_size: 2           # paper: x0.7 every 20 of 100 epochs; compressed to the 8 here
   gamma: 0.7
   lambda_rot: 1.0
   num_workers: 0

@@ -160,6 +160,12 @@ class SamplesConfig(_Section):
     scale_levels: int = Field(3, ge=1, description="scales drawn from, evenly over scale_range")
     rot_offset_deg: float = Field(3.0, ge=0, le=20, description="random minor camera offsets")
     depth_noise: bool = False
+    rgb: bool = Field(
+        False, description="also store the randomised RGB frame (letterboxed to mask_size)"
+    )
+    light_intensity: Range = Field((0.3, 0.9), description="diffuse light intensity, per light")
+    light_dir_deg: float = Field(20.0, ge=0, le=90, description="light direction jitter, max")
+    colour_jitter: float = Field(0.25, ge=0, le=1, description="object/table/wall RGB offset, max")
     distractors: int = Field(0, ge=0, le=4)
     max_draws: int = Field(20, ge=1, description="redraws per sample before it is an error")
 
@@ -167,6 +173,7 @@ class SamplesConfig(_Section):
     def _ranges(self) -> SamplesConfig:
         _check_range("samples.position_jitter_m", self.position_jitter_m)
         _check_range("samples.scale_range", self.scale_range, lo=0.1)
+        _check_range("samples.light_intensity", self.light_intensity, lo=0.0)
         if self.chunk_size > self.shard_size or self.shard_size % self.chunk_size:
             raise ValueError("samples.chunk_size must divide samples.shard_size")
         return self

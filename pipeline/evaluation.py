@@ -9,7 +9,8 @@ offsets).  Every method then picks one view:
 * ``initial``    the initial camera itself;
 * ``optimized``  MVPNet on the initial observation -> ΔT -> target pose (Eq. 2 inverted); a
                  position outside the admissible region is moved to the nearest admissible one
-                 (and counted as a clamp), the camera then re-aimed at the object;
+                 (and counted as a clamp), the camera then re-aimed at the object's observed
+                 centroid (the initial cloud's, in the world);
 * ``random``     a random admissible view;
 * ``heuristic``  frontal (azimuth 0), mid distance, the highest elevation whose sight line clears
                  the compartment (FINDINGS.md: a strong rule in this scene);
@@ -475,9 +476,17 @@ def predict_view(
         torch.set_num_threads(threads)
     target = target_pose(view.cam_pose, dt, dq)
     pos, clamped = clamp_to_region(target[:3], centre, params.views, layout, rng)
-    if clamped:  # the predicted orientation belongs to another position: re-aim at the object
-        target = aimed_pose(pos, centre)
+    if clamped:
+        # the predicted orientation belongs to another position: re-aim at the object as the
+        # robot sees it (the initial cloud's centroid in the world), not at its true centre
+        target = aimed_pose(pos, observed_centroid(view))
     return target, clamped, True
+
+
+def observed_centroid(view: View) -> np.ndarray:
+    """World position of the centroid of the view's object cloud."""
+    R = quat_to_matrix(view.cam_pose[3:])
+    return view.cam_pose[:3] + R @ np.asarray(view.obj_points, dtype=np.float64).mean(axis=0)
 
 
 def _quality_view(

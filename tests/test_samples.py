@@ -133,3 +133,28 @@ def test_same_bytes_with_one_and_two_workers(tmp_path, params_file):
     assert files_a == files_b
     for f in files_a:
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
+
+
+def test_rgb_randomised_and_other_arrays_unchanged(tmp_path, params_file):
+    """samples.rgb stores a randomised RGB frame; lighting and colours touch nothing else."""
+    plain = load_params(params_file())
+    rgb = load_params(params_file(samples__rgb=True))
+    out_a, _ = _run(plain, tmp_path, "plain")
+    out_b, _ = _run(rgb, tmp_path, "rgb")
+    a, b = zarr.open_group(str(out_a), mode="r"), zarr.open_group(str(out_b), mode="r")
+    assert "rgb" not in a["train"]
+    for name in ("mask", "points", "delta_t", "delta_q", "cam_pose"):
+        np.testing.assert_array_equal(a["train"][name][:], b["train"][name][:])
+    im = b["train"]["rgb"][:]
+    m = b.attrs["mask_size"]
+    assert im.shape == (b["train"]["mask"].shape[0], m, m, 3) and im.dtype == np.uint8
+    # letterboxed like the mask: the padding rows are black, the frame is not
+    assert im[:, 0].max() == 0 and im[:, m // 2].max() > 0
+    # lighting and colours differ between samples: the mean colour of the frame varies
+    means = im[:, m // 4 : 3 * m // 4].reshape(len(im), -1, 3).mean(axis=1)
+    assert means.std(axis=0).min() > 2.0
+
+
+def test_light_intensity_range_checked(tmp_path, params_file):
+    with pytest.raises(MvpError, match="samples.light_intensity"):
+        load_params(params_file(samples__light_intensity=[0.9, 0.3]))

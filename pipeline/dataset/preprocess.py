@@ -37,6 +37,19 @@ def resize_mask(mask: np.ndarray, size: int) -> np.ndarray:
     return out.astype(np.uint8)
 
 
+def resize_rgb(rgb: np.ndarray, size: int) -> np.ndarray:
+    """(H, W, 3) u1 -> (size, size, 3) u1, letterboxed and area-averaged like :func:`resize_mask`."""
+    im = np.asarray(rgb, dtype=np.uint8)
+    if im.ndim != 3 or im.shape[2] != 3:
+        raise MvpError(f"rgb: expected an (H, W, 3) array, got shape {im.shape}")
+    H, W = im.shape[:2]
+    S = max(H, W)
+    sq = np.zeros((S, S, 3), dtype=np.uint8)
+    y0, x0 = (S - H) // 2, (S - W) // 2
+    sq[y0 : y0 + H, x0 : x0 + W] = im
+    return np.asarray(Image.fromarray(sq, mode="RGB").resize((size, size), Image.Resampling.BOX))
+
+
 def sample_points(points: np.ndarray, n_points: int, start: int = 0) -> np.ndarray:
     """(N, 3) -> (n_points, 3) float32: Open3D FPS from row ``start`` if N > n_points, else tiled."""
     import open3d as o3d

@@ -3,7 +3,8 @@
 Each sample draws, from a generator keyed by (seed, "samples", index, attempt): a similar object
 whose optimum is usable, its pose in the compartment (position jitter, yaw within
 ``samples.yaw_deg`` of the canonical resting pose, a scale level), optional distractors, lighting
-and colours (RGB only), and an initial admissible camera facing the object with small random
+(diffuse intensity and direction of each light) and colours (every geom's RGB jittered; these
+touch only the optional RGB, stored with ``samples.rgb``, and come from their own generator), and an initial admissible camera facing the object with small random
 orientation offsets.  The rendered target mask and masked cloud are preprocessed exactly as at
 inference (:func:`pipeline.dataset.preprocess.preprocess_observation`), and the label is paper Eq. 2 with
 t_best from Eq. 1.  A draw is rejected (and counted) when t_best leaves the admissible region,
@@ -55,6 +56,7 @@ class Draw:
     p_cam_obj: np.ndarray
     object_index: int
     rejected: Counter
+    rgb: np.ndarray | None = None  # (M, M, 3) u1, only with samples.rgb
 
 
 def usable_objects(optima: dict[str, Any], similar_ids: list[str]) -> tuple[list[str], dict]:
@@ -97,9 +99,11 @@ class Pool:
                 park = np.array([3.0 + 0.3 * len(placements), 3.0, PARK_Z])
                 placements.append(Placement(o, park, self.rest[j][3:], float(s)))
         self.model = build_spec(params.scene, params.camera, placements).compile()
-        self.renderer = ViewRenderer(self.model, params.camera)
+        self.renderer = ViewRenderer(self.model, params.camera, rgb=params.samples.rgb)
         self.geoms = [object_geom_ids(self.model, b) for b in range(len(placements))]
         self.qpos0 = self.model.qpos0.copy()
+        self.base_rgba = self.model.geom_rgba.copy()
+        self.base_light_dir = self.model.light_dir.copy()
 
     @classmethod
     def get(cls, params: Params, object_ids: list[str]) -> Pool:
@@ -110,6 +114,20 @@ class Pool:
             cls._cache.clear()
             cls._cache[key] = Pool(params, object_ids)
         return cls._cache[key]
+
+    def appearance(self, cfg, rng: np.random.Generator) -> None:
+        """Randomise lights (diffuse intensity, direction) and every geom's colour.
+
+        The depth and segmentation pass ignores both, so only the optional RGB changes."""
+        m = self.model
+        for i in range(m.nlight):
+            m.light_diffuse[i] = rng.uniform(*cfg.light_intensity) * rng.uniform(0.85, 1.0, 3)
+            axis = rng.normal(size=3)
+            ang = np.radians(rng.uniform(0.0, cfg.light_dir_deg))
+            d = self.base_light_dir[i] + np.tan(ang) * np.cross(axis, self.base_light_dir[i])
+            m.light_dir[i] = d / np.linalg.norm(d)
+        jitter = rng.uniform(-cfg.colour_jitter, cfg.colour_jitter, size=(m.ngeom, 3))
+        m.geom_rgba[:, :3] = np.clip(self.base_rgba[:, :3] + jitter, 0.0, 1.0)
 
     def place(self, bodies: dict[int, np.ndarray]) -> None:
         """Move pool bodies to 7-vector poses (others parked) and update kinematics."""
@@ -150,7 +168,7 @@ def depth_noise(depth: np.ndarray, mask_any: np.ndarray, rng: np.random.Generato
 
 def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) -> Draw:
     """The sample at global ``index``: redraws until accepted (at most samples.max_draws)."""
-    from pipeline.dataset.preprocess import preprocess_observation
+    from pipeline.dataset.preprocess import preprocess_observation, resize_rgb
     from pipeline.sim.camera import Intrinsics, backproject
     from pipeline.sim.layout import Layout
     from pipeline.views import admissible, camera_poses, perturb_orientation, sample_positions
@@ -182,6 +200,9 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
             dpose[1] += rng.uniform(0.0, 0.05)
             bodies.setdefault(pool.body_of[(k, len(pool.levels) // 2)], dpose)
         pool.place(bodies)
+        # lighting and colours from their own stream: switching samples.rgb on leaves every
+        # other array byte-identical
+        pool.appearance(cfg, item_rng(params.seed, "samples-appearance", index, attempt))
         cam_pos = sample_positions(1, pose[:3], params.views, lay, rng)
         cam = camera_poses(cam_pos, pose[:3])[0]
         cam[3:] = perturb_orientation(cam[3:], cfg.rot_offset_deg, rng)
@@ -206,7 +227,8 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         if not all(np.all(np.isfinite(a)) for a in arrays):
             rejected["non_finite"] += 1
             continue
-        return Draw(m_small, p_small, dt, dq, cam, pose, p_obj, j, rejected)
+        rgb = resize_rgb(obs.rgb, cfg.mask_size) if cfg.rgb else None
+        return Draw(m_small, p_small, dt, dq, cam, pose, p_obj, j, rejected, rgb)
     raise MvpError(
         f"samples: sample {index} was rejected {cfg.max_draws} times ({dict(rejected)}); "
         "check views.* against the optima (plots/views/) or raise samples.max_draws"
@@ -233,6 +255,7 @@ def _shape_of(name: str, params: Params) -> tuple[tuple[int, ...], str]:
         "p_cam_obj": ((3,), "float64"),
         "object_index": ((), "int32"),
         "sample_seed": ((), "int64"),
+        "rgb": ((c.mask_size, c.mask_size, 3), "uint8"),
     }[name]
 
 
@@ -240,7 +263,7 @@ def create_store(path: Path, params: Params, object_ids: list[str], intrinsics: 
     """Parent: create the groups and every array at its final size (sharded)."""
     import zarr
 
-    from pipeline.dataset.schema import SAMPLE_ARRAYS, SPLITS
+    from pipeline.dataset.schema import RGB_ARRAY, SAMPLE_ARRAYS, SPLITS
 
     c = params.samples
     root = zarr.open_group(str(path), mode="w", zarr_format=3)
@@ -257,7 +280,7 @@ def create_store(path: Path, params: Params, object_ids: list[str], intrinsics: 
         assert split in SPLITS
         g = root.create_group(split)
         n = len(idx)
-        for name in SAMPLE_ARRAYS:
+        for name in SAMPLE_ARRAYS + ((RGB_ARRAY,) if c.rgb else ()):
             tail, dtype = _shape_of(name, params)
             shard = min(c.shard_size, max(n, 1))
             chunk = min(c.chunk_size, shard)
@@ -292,6 +315,8 @@ def _write_shard(task: dict[str, Any]) -> dict[str, Any]:
         "object_index": np.array([d.object_index for d in draws], dtype=np.int32),
         "sample_seed": np.asarray(task["indices"], dtype=np.int64),
     }
+    if params.samples.rgb:
+        cols["rgb"] = np.stack([d.rgb for d in draws])
     for name, arr in cols.items():
         if not np.all(np.isfinite(arr)):  # never write NaN/inf (checked per draw as well)
             raise MvpError(f"samples: non-finite values in {name} of shard {lo}:{hi}")

@@ -32,6 +32,8 @@ object-frame bounding box after scaling).
 ``p_cam_obj``       (N, 3) f8       the object's optimum in its own frame (Eq. 1)
 ``object_index``    (N,) i4         index into the root attribute ``object_ids``
 ``sample_seed``     (N,) i8         the sample's key: (seed, "samples", index)
+``rgb``             (N, M, M, 3) u1 randomised RGB frame, letterboxed like ``mask``; only
+                                    with ``samples.rgb`` (never read by the model)
 ==================  ==============  ======================================================
 
 Root attributes: ``n_points``, ``mask_size``, ``object_ids`` (list), ``intrinsics``, ``shard_size``.
@@ -50,4 +52,5 @@ SAMPLE_ARRAYS = (
     "object_index",
     "sample_seed",
 )
+RGB_ARRAY = "rgb"  # optional (samples.rgb)
 SPLITS = ("train", "test")

@@ -453,8 +453,6 @@ def predict_view(
     model, view: View, centre: np.ndarray, params: Params, layout, rng: np.random.Generator
 ) -> tuple[np.ndarray, bool, bool]:
     """MVPNet relook from ``view``: (target pose (7,), clamped, predicted)."""
-    import torch
-
     from pipeline.inference import predict, preprocess, target_pose
 
     if int(view.mask.sum()) < MIN_MASK_PIXELS or len(view.obj_points) < MIN_MASK_PIXELS:
@@ -466,14 +464,7 @@ def predict_view(
         mask_size=model.mask_size,
         rng=rng,
     )
-    # one intra-op thread: trials already run one per core, and on 2 cores torch's default two
-    # threads made a single forward pass 6x slower (0.43 s vs 0.07 s, measured)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        dt, dq = predict(model, m, p)
-    finally:
-        torch.set_num_threads(threads)
+    dt, dq = predict(model, m, p)  # one torch thread (see predict)
     target = target_pose(view.cam_pose, dt, dq)
     pos, clamped = clamp_to_region(target[:3], centre, params.views, layout, rng)
     if clamped:

@@ -226,7 +226,15 @@ def predict(
         )
     m = torch.from_numpy(mask.astype(np.float32))[None, None]  # (1, 1, M, M)
     p = torch.from_numpy(points)[None]  # (1, P, 3)
-    dt, dq = model.net(m, p)
+    # one intra-op thread for a batch-1 forward: its ops are too small to split, and on 2 cores
+    # torch's default of two threads made a decision 4-6x slower whenever the other core was
+    # busy (0.43 s vs 0.07 s measured inside the evaluation stage)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        dt, dq = model.net(m, p)
+    finally:
+        torch.set_num_threads(threads)
     dq = geometry.canonical_quat(dq[0].double().numpy())
     return dt[0].double().numpy(), dq / np.linalg.norm(dq)
 

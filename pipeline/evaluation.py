@@ -11,6 +11,10 @@ offsets).  Every method then picks one view:
                  position outside the admissible region is moved to the nearest admissible one
                  (and counted as a clamp), the camera then re-aimed at the object's observed
                  centroid (the initial cloud's, in the world);
+* ``optimized_aimed`` the same predicted (clamped) position, the camera looking at the initial
+                 cloud's centroid with no roll instead of the predicted Δq: the labels' q_target
+                 is such a look-at, so the position carries the decision and a rotation error
+                 cannot push the target toward the image edge;
 * ``random``     a random admissible view;
 * ``heuristic``  frontal (azimuth 0), mid distance, the highest elevation whose sight line clears
                  the compartment (FINDINGS.md: a strong rule in this scene);
@@ -53,7 +57,7 @@ from pipeline.geometry import look_at, matrix_to_quat, quat_to_matrix
 from pipeline.grasps.types import Grasps
 from pipeline.render import item_rng
 
-METHODS = ("initial", "optimized", "random", "heuristic", "oracle")
+METHODS = ("initial", "optimized", "optimized_aimed", "random", "heuristic", "oracle")
 GROUPS = ("similar", "novel")
 SETTLE_STEPS = 300  # 0.6 s: the drawn pose settles on the table before S0 is captured
 MIN_MASK_PIXELS = 10  # fewer target pixels: the model has nothing to look at
@@ -583,7 +587,15 @@ def run_trial(
         net = _loaded_model(job.checkpoint, params)  # once per process, not decision time
         t = time.perf_counter()
         opt_pose, clamped, predicted = predict_view(net, v0, centre, params, lay, sub("optimized"))
-        views["optimized"] = evaluate_view("optimized", opt_pose, time.perf_counter() - t, 1)
+        dt_opt = time.perf_counter() - t
+        views["optimized"] = evaluate_view("optimized", opt_pose, dt_opt, 1)
+
+        # the same predicted position, looking at the object as observed (labels are look-ats)
+        t = time.perf_counter()
+        aim_pose = aimed_pose(opt_pose[:3], observed_centroid(v0)) if predicted else opt_pose
+        views["optimized_aimed"] = evaluate_view(
+            "optimized_aimed", aim_pose, dt_opt + time.perf_counter() - t, 5
+        )
 
         t = time.perf_counter()
         r_pos = sample_positions(1, centre, params.views, lay, sub("random"))
@@ -907,6 +919,7 @@ def evaluate(
 LABELS = {
     "initial": "Initial",
     "optimized": "**Optimized (MVPNet)**",
+    "optimized_aimed": "**Optimized, aimed (MVPNet Δt, look-at the observed centroid)**",
     "random": "Random relook",
     "heuristic": "Heuristic (frontal, high)",
     "oracle": "Oracle (quality search)",

@@ -204,7 +204,7 @@ def test_stage_end_to_end_on_a_tiny_profile(setup, tmp_path, params_file):
                 row = m[det][g][meth]
                 assert set(row) == {"sr1", "sr5", "travel_m", "decision_s"}
                 assert 0.0 <= row["sr5"] <= 100.0 and row["sr1"] in (0.0, 100.0)
-        assert m["correlation"][det]["n_views"] == 10
+        assert m["correlation"][det]["n_views"] == len(ev.METHODS) * 2  # one trial per group
     assert m["antipodal"]["similar"]["oracle"]["decision_s"] > 0
     assert m["declutter"]["initial"]["objects"] == 3
     assert m["timing"]["mean_trial_s"] > 0

@@ -123,7 +123,11 @@ def synthetic_observation(params: Params) -> tuple[np.ndarray, np.ndarray, tuple
     return mask, depth, (f, f, w / 2, h / 2)
 
 
-def decision_ms(net, params: Params, mask, depth, intrinsics) -> float:
+def decision_ms(net, params: Params, mask, depth, intrinsics, pinned: bool = True) -> float:
+    """Median ms of preprocess + forward; ``pinned``: the pipeline's path
+    (:func:`pipeline.inference.forward_one`, one torch thread), else torch's default threads."""
+    from pipeline.inference import forward_one
+
     s = params.samples
     times = []
     with torch.no_grad():
@@ -132,7 +136,8 @@ def decision_ms(net, params: Params, mask, depth, intrinsics) -> float:
             m, p = preprocess(
                 mask, depth=depth, intrinsics=intrinsics, n_points=s.n_points, mask_size=s.mask_size
             )
-            net(torch.from_numpy(m.astype(np.float32))[None, None], torch.from_numpy(p)[None])
+            args = (torch.from_numpy(m.astype(np.float32))[None, None], torch.from_numpy(p)[None])
+            forward_one(net, *args) if pinned else net(*args)
             times.append(time.perf_counter() - t0)
     return 1000 * statistics.median(times[2:])
 
@@ -177,6 +182,9 @@ def main() -> None:
         oracle_s = None
         result["oracle_error"] = f"{type(err).__name__}: {err}"
     result["decision_ms"] = decision_ms(net, params, mask, depth, intrinsics)
+    result["decision_ms_default_threads"] = decision_ms(
+        net, params, mask, depth, intrinsics, pinned=False
+    )
     if oracle_s is not None:
         result["oracle_over_oneshot"] = 1000 * oracle_s / result["decision_ms"]
     result["train_samples_per_s"] = train_throughput(params)

@@ -213,6 +213,21 @@ def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) 
 
 
 @torch.no_grad()
+def forward_one(net, mask: torch.Tensor, points: torch.Tensor):
+    """``net(mask, points)`` for a batch of one, on one intra-op thread.
+
+    A batch-1 forward's ops are too small to split: on 2 cores torch's default of two threads
+    made a decision 4-6x slower whenever the other core was busy (0.43 s vs 0.07 s, measured
+    inside the evaluation stage), and was no faster on an idle one."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return net(mask, points)
+    finally:
+        torch.set_num_threads(threads)
+
+
+@torch.no_grad()
 def predict(
     model: LoadedModel, mask: np.ndarray, points: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -226,15 +241,7 @@ def predict(
         )
     m = torch.from_numpy(mask.astype(np.float32))[None, None]  # (1, 1, M, M)
     p = torch.from_numpy(points)[None]  # (1, P, 3)
-    # one intra-op thread for a batch-1 forward: its ops are too small to split, and on 2 cores
-    # torch's default of two threads made a decision 4-6x slower whenever the other core was
-    # busy (0.43 s vs 0.07 s measured inside the evaluation stage)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        dt, dq = model.net(m, p)
-    finally:
-        torch.set_num_threads(threads)
+    dt, dq = forward_one(model.net, m, p)
     dq = geometry.canonical_quat(dq[0].double().numpy())
     return dt[0].double().numpy(), dq / np.linalg.norm(dq)
 

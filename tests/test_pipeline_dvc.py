@@ -337,8 +337,9 @@ def test_killed_render_leaves_nothing_dvc_could_cache(scratch):
     p = scratch
     good = p.lock()["render"]["outs"]
     original = (p.root / "params.yaml").read_text()
-    # a render several seconds long, exactly what `dvc repro` would start
-    p.set_params(**{"render.n_views": 200})
+    # a render many seconds long (3000 views per object: ~15 s on 2 cores), exactly what
+    # `dvc repro` would start; killed 1 s into rendering
+    p.set_params(**{"render.n_views": 3000})
     proc = subprocess.Popen(
         ["mvp", "render", "--out", "data/views", "--params", "params.yaml"],
         cwd=p.root,
@@ -358,7 +359,7 @@ def test_killed_render_leaves_nothing_dvc_could_cache(scratch):
 
     threading.Thread(target=watch, daemon=True).start()
     assert started.wait(60), "mvp render never started rendering"
-    time.sleep(2.0)
+    time.sleep(1.0)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(30)
     assert proc.returncode == -signal.SIGKILL, "render finished before it could be killed"
@@ -394,7 +395,7 @@ def test_killed_dask_worker_retries_or_fails_loudly(tmp_path, mesh_dir):
     from pipeline.sim.catalog import build_catalog
     from tests.conftest import tiny_params
 
-    n_views = 60
+    n_views = 400  # ~1.5 s of rendering per object: the kill lands inside a task
     params = parse_params(tiny_params(mesh_dir, render__n_views=n_views))
     cluster = LocalCluster(
         n_workers=2,
@@ -410,7 +411,7 @@ def test_killed_dask_worker_retries_or_fails_loudly(tmp_path, mesh_dir):
         while time.monotonic() < deadline and not killed:
             for ws in list(cluster.scheduler.workers.values()):
                 if ws.processing:
-                    time.sleep(0.3)  # well inside the task (one object is ~1 s of rendering)
+                    time.sleep(0.3)  # well inside the task
                     os.kill(ws.pid, signal.SIGKILL)
                     killed.append(ws.pid)
                     return

@@ -19,8 +19,12 @@ repro: $(STAMP)
 paper: $(STAMP)  ## the paper's profile (1500 views, 17k samples, 100 epochs, 1280x720)
 	python scripts/profile_args.py profiles/paper.yaml | xargs -d '\n' dvc exp run
 
+# the README's ablation table: the antipodal detector only, no decluttering, a 4-view oracle (the
+# table reads only the initial and MVPNet views, whose trials are the same either way)
+ABLATION_ARGS ?= --set 'evaluate.detectors=[antipodal]' --set evaluate.declutter_rounds=0 --set evaluate.oracle_views=4
+
 ablations: $(STAMP)  ## the paper's ablations (Tables II-VII) as dvc experiments -> reports/ablations.md
-	python scripts/ablations.py
+	python scripts/ablations.py $(ABLATION_ARGS)
 
 test: $(STAMP)
 	pytest -q

@@ -133,21 +133,34 @@ def transform_points(points: np.ndarray, t: np.ndarray, R: np.ndarray) -> np.nda
     return np.asarray(points) @ np.asarray(R).T + np.asarray(t)
 
 
+_FIRST: list[np.ndarray] = [np.empty(0, dtype=np.int64)]
+DENSE_CELLS_MAX = 1 << 24  # cells of the reusable first-index table (128 MB of int64 at most)
+
+
 def voxelise(points: np.ndarray, voxel: float) -> np.ndarray:
-    """First point of each occupied ``voxel``-metre cell, in input order (deterministic)."""
+    """First point of each occupied ``voxel``-metre cell, in input order (deterministic).
+
+    Cells are ``floor(points / voxel)``.  The first point of a cell is the one whose index
+    survives a minimum over the cell in a reusable lookup table of which only the touched entries
+    are reset: O(n), no sort and no scan of the table (render's scene clouds and the antipodal
+    detector call this per view).  Bounding boxes beyond ``DENSE_CELLS_MAX`` cells sort instead.
+    """
     if len(points) == 0:
         return points
-    keys = np.floor(points / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
+    # (3, n): per-axis reductions on contiguous rows (axis-0 reductions of (n, 3) were 10x slower)
+    keys = np.ascontiguousarray(np.floor(points / voxel).astype(np.int64).T)
+    keys -= keys.min(axis=1)[:, None]
+    span = keys.max(axis=1) + 1
     # one int64 per voxel: a 1-D key is ~4x faster than np.unique(axis=0) on rows
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    flat = (keys[0] * span[1] + keys[1]) * span[2] + keys[2]
     n, cells = len(points), int(np.prod(span))
-    if cells <= max(16 * n, 1 << 16):
-        # dense grid: the smallest input index per cell, O(n) instead of a sort
-        first = np.full(cells, n, dtype=np.int64)
-        np.minimum.at(first, flat, np.arange(n))
-        first = first[first < n]
-    else:
+    if cells > DENSE_CELLS_MAX:
         _, first = np.unique(flat, return_index=True)
-    return points[np.sort(first)]
+        return points[np.sort(first)]
+    if len(_FIRST[0]) < cells:
+        _FIRST[0] = np.empty(cells, dtype=np.int64)
+    table = _FIRST[0]
+    idx = np.arange(n, dtype=np.int64)
+    table[flat] = n
+    np.minimum.at(table, flat, idx)
+    return points[table[flat] == idx]

@@ -19,6 +19,7 @@ import numpy as np
 
 from pipeline.config import CameraConfig, ComputeConfig, Params, RenderConfig, SceneConfig
 from pipeline.errors import MvpError
+from pipeline.geometry import voxelise
 from pipeline.sim.camera import Intrinsics
 from pipeline.sim.catalog import CatalogObject
 
@@ -175,18 +176,6 @@ def fixed_rows(points: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np
     return out, m
 
 
-_TABLES: dict[int, np.ndarray] = {}
-
-
-def _first_table(size: int) -> np.ndarray:
-    """A reusable int32 lookup table of ``size`` entries (contents undefined; callers reset the
-    entries they touch)."""
-    if size not in _TABLES:
-        _TABLES.clear()
-        _TABLES[size] = np.empty(size, dtype=np.int32)
-    return _TABLES[size]
-
-
 def split_observations(
     depth: np.ndarray,
     geom: np.ndarray,
@@ -201,8 +190,8 @@ def split_observations(
     ``depth``, ``geom``: (B, H, W) as :class:`Observation`; ``centres_cam``: (B, 3) the object
     centre in each camera.  The object cloud holds every object pixel, in row-major pixel order.
     The scene cloud (non-object pixels within ``render.scene_radius_m`` of the centre) is
-    voxelised at ``render.scene_voxel_m`` exactly as :func:`pipeline.geometry.voxelise` (first
-    point per cell of the same grid, input order), and back-projected from a pixel grid of
+    voxelised at ``render.scene_voxel_m`` with :func:`pipeline.geometry.voxelise`, and
+    back-projected from a pixel grid of
     stride ``s`` such that one voxel at the farthest scene depth of the view still spans ``2 s``
     pixels (two samples per voxel: surfaces seen at a grazing angle, like the side walls from
     a frontal view, keep most of their voxels -- ``tests/test_camera.py``; one sample per voxel
@@ -228,8 +217,6 @@ def split_observations(
     objs = np.split(pts.astype(np.float32), cuts)
 
     r, vox = cfg.scene_radius_m, cfg.scene_voxel_m
-    span = int(np.ceil(2 * r / vox)) + 3
-    table = _first_table(span**3)
     scenes = []
     for j in range(b):
         # per view, in float32 and on the strided grid: few, small temporaries (allocation of
@@ -246,17 +233,7 @@ def split_observations(
         y = (v * s - np.float32(K.cy)) * (z / np.float32(K.fy))
         near = np.flatnonzero((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2 <= r * r)
         pts = np.stack([x[near], y[near], z[near]], axis=-1).astype(np.float32)
-        # voxelise on voxelise()'s grid (floor(p / voxel)): the first point of each cell is
-        # the one whose index survives a minimum over its cell, in a lookup table (1 MB,
-        # cache-resident) of which only the touched entries are reset: no sort, no scan
-        k = np.floor(pts / np.float32(vox)).astype(np.int32) - (
-            np.floor((c[j] - r) / vox).astype(np.int32) - 1
-        )
-        f = (k[:, 0] * span + k[:, 1]) * span + k[:, 2]
-        idx = np.arange(len(f), dtype=np.int32)
-        table[f] = len(f)
-        np.minimum.at(table, f, idx)
-        scenes.append(pts[table[f] == idx])
+        scenes.append(voxelise(pts, vox))
     return objs, scenes, mask
 
 

@@ -3,7 +3,8 @@
 Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelConfig``.
 
 * ``decision_ms``: preprocessing (mask resize, FPS to ``samples.n_points``) of one rendered
-  observation + one forward pass at batch 1 (median of repeats).
+  observation + one forward pass at batch 1 of the network as ``load_model`` returns it
+  (``MVPNet.for_inference``), median of repeats.
 * ``train_samples_per_s``: forward + backward + AdamW step at batch ``train.batch_size`` on
   synthetic inputs of the default shapes (the data loader is not included).
 * ``oracle_over_oneshot``: the oracle (render and score ``evaluate.oracle_views`` candidate views
@@ -166,7 +167,7 @@ def train_throughput(params: Params) -> float:
 
 def main() -> None:
     params = Params()
-    net = build_model(params.model).eval()
+    net = build_model(params.model).eval().for_inference()  # what load_model gives the pipeline
     result: dict = {
         "device": "cpu",
         "torch_threads": torch.get_num_threads(),

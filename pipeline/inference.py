@@ -147,7 +147,8 @@ def params_hash(cfg_model: ModelConfig, cfg_train: TrainConfig) -> str:
 
 @dataclass(frozen=True)
 class LoadedModel:
-    """A trained MVPNet in eval mode, with what inference needs to prepare its inputs."""
+    """A trained MVPNet in eval mode (:meth:`MVPNet.for_inference`), with what inference needs
+    to prepare its inputs."""
 
     net: MVPNet
     cfg: ModelConfig
@@ -205,7 +206,7 @@ def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) 
         raise MvpError(
             f"{path}: weights do not fit the stored model config ({err}); retrain it"
         ) from None
-    net.eval()
+    net = net.eval().for_inference()  # BatchNorm folded: decisions only, never trained on
     return LoadedModel(net, cfg, int(ck["n_points"]), int(ck["mask_size"]), str(ck["params_hash"]))
 
 

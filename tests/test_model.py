@@ -22,6 +22,7 @@ from pipeline.model.pointnet2 import (
     farthest_point_sample_naive,
     farthest_point_sample_torch,
     gather_points,
+    shared_mlp,
 )
 from pipeline.model.resnet import ResNet18, load_backbone
 
@@ -152,3 +153,78 @@ def test_sine_embedding_distinguishes_cells():
     e = sine_embedding_2d(3, 3, 16)
     assert e.shape == (9, 16)
     assert torch.cdist(e, e).add(torch.eye(9)).min() > 1e-3
+
+
+# --- the CPU fast paths against their plain forms ----------------------------------------------
+
+
+def _seq_channels_first(mlp, x):
+    """Reference: the modules as a plain channels-first nn.Sequential, x channels-last."""
+    perm = (0, x.ndim - 1, *range(1, x.ndim - 1))
+    back = (0, *range(2, x.ndim), 1)
+    return torch.nn.Sequential.forward(mlp, x.permute(*perm)).permute(*back)
+
+
+def _randomise_bn(module, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    for m in module.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.3)
+            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.weight.data.copy_(torch.randn(m.num_features, generator=g))  # some negative scales
+            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+
+
+@pytest.mark.parametrize("train", [True, False])
+def test_pointwise_mlp_equals_channels_first_modules(train):
+    import copy
+
+    mlp = shared_mlp([7, 16, 8])
+    _randomise_bn(mlp)
+    ref = copy.deepcopy(mlp)
+    mlp.train(train), ref.train(train)
+    x = torch.randn(2, 5, 4, 7, generator=torch.Generator().manual_seed(3))
+    assert torch.allclose(mlp(x), _seq_channels_first(ref, x), atol=1e-5)
+    for a, b in zip(mlp.state_dict().values(), ref.state_dict().values(), strict=True):
+        assert torch.allclose(a.float(), b.float(), atol=1e-6)  # running stats updated alike
+
+
+@pytest.mark.parametrize("train", [True, False])
+@pytest.mark.parametrize("channels", [[3 + 6, 12], [3 + 6, 12, 10], [3, 12]])
+def test_pool_grouped_equals_pooling_the_grouped_tensor(train, channels):
+    g = torch.Generator().manual_seed(4)
+    mlp = shared_mlp(channels)
+    _randomise_bn(mlp, 1)
+    mlp.train(train)
+    xyz = torch.rand(2, 30, 3, generator=g)
+    centres = gather_points(xyz, farthest_point_sample(xyz, 6))
+    feats = torch.randn(2, 30, channels[0] - 3, generator=g) if channels[0] > 3 else None
+    nbr = ball_query(xyz, centres, 0.4, 5)
+    rel = (gather_points(xyz, nbr) - centres.unsqueeze(2)) / 0.4
+    grouped = rel if feats is None else torch.cat([rel, gather_points(feats, nbr)], -1)
+    ref = _seq_channels_first(mlp, grouped).amax(dim=2)
+    assert torch.allclose(mlp.pool_grouped(xyz, centres, 0.4, feats, nbr), ref, atol=1e-5)
+
+
+def test_gather_points_matches_torch_gather():
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(3, 10, 4, generator=g)
+    idx = torch.randint(0, 10, (3, 6, 2), generator=g)
+    ref = torch.stack([x[b][idx[b]] for b in range(3)])
+    assert torch.equal(gather_points(x, idx), ref)
+
+
+@pytest.mark.parametrize("encoders", sorted(ENCODER_SETS))
+def test_inference_copy_gives_the_eval_outputs(encoders):
+    torch.manual_seed(0)
+    net = build_model(ModelConfig(**TINY, point_encoders=encoders))
+    _randomise_bn(net, 2)
+    net.eval()
+    fast = net.for_inference()
+    mask, points = _inputs(1)
+    with torch.no_grad():
+        for a, b in zip(fast(mask, points), net(mask, points), strict=True):
+            assert torch.allclose(a, b, atol=1e-5)
+    # the original keeps its BatchNorms (it may still be trained)
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.mask_encoder.modules())
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.mask_encoder.modules())

@@ -135,6 +135,25 @@ def test_preprocess_observation_samples_pads_and_is_seeded():
         preprocess_observation(np.zeros_like(mask), pts, 8, 32, rng(0), 0.0)
 
 
+@pytest.mark.parametrize("n", [3000, 9000])
+def test_sample_points_covers_the_cloud_like_exhaustive_fps(n):
+    """The bucket FPS of preprocessing leaves no point farther from the sample than exhaustive
+    FPS (the model's reference implementation) does, within 15 %."""
+    from scipy.spatial import cKDTree
+
+    from pipeline.dataset.preprocess import sample_points
+    from pipeline.model.pointnet2 import farthest_point_sample
+
+    pts = np.random.default_rng(n).normal(size=(n, 3)).astype(np.float32) * [0.03, 0.02, 0.01]
+    out = sample_points(pts, 256, start=7)
+    assert out.shape == (256, 3) and len(np.unique(out, axis=0)) == 256
+    assert cKDTree(pts).query(out)[0].max() < 1e-7  # rows of the input
+    ref = pts[farthest_point_sample(torch.from_numpy(pts)[None], 256)[0].numpy()]
+    cover, cover_ref = (cKDTree(s).query(pts)[0].max() for s in (out, ref))
+    assert cover <= 1.15 * cover_ref
+    assert np.array_equal(out, sample_points(pts, 256, start=7))
+
+
 def test_target_pose_inverts_the_label():
     from pipeline import geometry
 

@@ -2,7 +2,7 @@
 
 The target's binary mask is letterboxed to a square and area-resized to ``mask_size``; the
 masked cloud gets random point dropout (training data only) and is farthest-point-sampled to
-``n_points`` with Open3D's FPS (padded by repetition when smaller).  No torch here, so the
+``n_points`` (fpsample's bucket FPS; padded by repetition when smaller).  No torch here, so the
 samples stage does not depend on the model code.
 """
 
@@ -50,16 +50,30 @@ def resize_rgb(rgb: np.ndarray, size: int) -> np.ndarray:
     return np.asarray(Image.fromarray(sq, mode="RGB").resize((size, size), Image.Resampling.BOX))
 
 
-def sample_points(points: np.ndarray, n_points: int, start: int = 0) -> np.ndarray:
-    """(N, 3) -> (n_points, 3) float32: Open3D FPS from row ``start`` if N > n_points, else tiled."""
-    import open3d as o3d
+def kdline_height(n: int) -> int:
+    """KD-tree height for fpsample's bucket FPS: measured fastest for 1024 samples at
+    ~2k (3), ~8k (5) and ~35k (7) points (2 ms, 3.4 ms, 10 ms)."""
+    return 3 if n < 5000 else 5 if n < 20000 else 7
 
-    pts = np.asarray(points, dtype=np.float32)
+
+def sample_points(points: np.ndarray, n_points: int, start: int = 0) -> np.ndarray:
+    """(N, 3) -> (n_points, 3) float32: farthest-point sampling from row ``start`` if
+    N > n_points, else the rows tiled in order.
+
+    fpsample's bucket FPS (QuickFPS's KD-tree buckets, ``bucket_fps_kdline_sampling``): the same
+    coverage as exhaustive FPS (largest point-to-sample distance 1.62 mm for both on a rendered
+    2182-point object) at a third of Open3D's time (1.0 vs 3.4 ms); the decision path pays it on
+    every relook.  Rows come back in index order.
+    """
+    import fpsample
+
+    pts = np.ascontiguousarray(points, dtype=np.float32)
     if len(pts) <= n_points:
         return np.resize(pts, (n_points, 3)).astype(np.float32)  # repeats rows in order
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
-    out = np.asarray(pc.farthest_point_down_sample(n_points, start_index=int(start)).points)
-    return out.astype(np.float32)
+    idx = fpsample.bucket_fps_kdline_sampling(
+        pts, n_points, h=kdline_height(len(pts)), start_idx=int(start)
+    )
+    return pts[np.sort(idx.astype(np.int64))]
 
 
 def check_observation(mask: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

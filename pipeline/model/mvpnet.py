@@ -12,6 +12,7 @@ most) enters the fusion as its own token.  Ablations (§IV-D) come from :class:`
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from torch import nn
 from pipeline.config import ModelConfig
 from pipeline.model.pointnet2 import POINT_SCALE_M, PointNet2Encoder, sampling_plan
 from pipeline.model.pointnext import PointNeXtEncoder
-from pipeline.model.resnet import ResNet18, load_backbone
+from pipeline.model.resnet import ResNet18, fuse_resnet_bn, load_backbone
 
 
 @dataclass(frozen=True)
@@ -200,6 +201,18 @@ class MVPNet(nn.Module):
             last.weight.mul_(0.1)
             last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
 
+    def for_inference(self) -> MVPNet:
+        """An eval-mode copy for CPU decisions: the mask ResNet's BatchNorms folded into its
+        convolutions (``torch.nn.utils.fusion.fuse_conv_bn_eval``) and its weights channels-last,
+        where torch's CPU convolutions are faster at batch 1.  Same outputs up to float rounding
+        (tests/test_model.py); ``self`` is left as it is.  Not for training (no BatchNorm left)."""
+        net = copy.deepcopy(self).eval()
+        if net.mask_encoder is not None:
+            net.mask_encoder.backbone = fuse_resnet_bn(net.mask_encoder.backbone).to(
+                memory_format=torch.channels_last
+            )
+        return net
+
     def backbone_parameters(self) -> list[nn.Parameter]:
         """The mask ResNet's parameters (``train.backbone_lr``); empty without the mask."""
         return [] if self.mask_encoder is None else list(self.mask_encoder.backbone.parameters())
@@ -213,7 +226,9 @@ class MVPNet(nn.Module):
         if self.centroid_token is not None:
             centroid = points.mean(dim=1)  # (B, 3) camera frame, metres
             xyz = (points - centroid.unsqueeze(1)) / POINT_SCALE_M  # (B, P, 3) shape-relative
-            plans: dict[tuple, list[torch.Tensor]] = {}  # one FPS plan per distinct levels
+            # one FPS plan per distinct levels; encoders on the same plan share ball queries
+            plans: dict[tuple, list[torch.Tensor]] = {}
+            cache: dict = {}
             for enc in self.point_encoders:
                 stages = getattr(enc, "stages", None)
                 if stages is None:  # DP3-style MLP: no sampling
@@ -221,7 +236,7 @@ class MVPNet(nn.Module):
                     continue
                 if stages not in plans:
                     plans[stages] = sampling_plan(xyz, stages)
-                groups.append(enc(xyz, plans[stages]))  # (B, T_i, width)
+                groups.append(enc(xyz, plans[stages], cache))  # (B, T_i, width)
             groups.append(self.centroid_token(centroid).unsqueeze(1))  # (B, 1, width)
         groups = [g + e for g, e in zip(groups, self.group_embedding, strict=True)]
         z = self.fusion(groups)  # (B, width)

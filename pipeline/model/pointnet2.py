@@ -84,18 +84,16 @@ def ball_query(xyz: torch.Tensor, centres: torch.Tensor, radius: float, k: int) 
     repeat the first one found; a centre with no neighbour (never the case when centres are a
     subset of xyz) gets index 0.
     """
+    B, S = centres.shape[:2]
     N = xyz.shape[1]
-    d2 = torch.cdist(centres, xyz).square()  # (B, S, N)
-    order = torch.arange(N, device=xyz.device).expand_as(d2)  # (B, S, N)
-    cand = torch.where(d2 < radius * radius, order, N)  # (B, S, N), N = "none"
-    k_eff = min(k, N)
-    idx = torch.topk(cand, k_eff, dim=-1, largest=False, sorted=True).values  # (B, S, k_eff)
+    within = torch.cdist(centres, xyz).square() < radius * radius  # (B, S, N)
+    # the j-th in-ball point (index order) is where the running count first reaches j
+    count = within.cumsum(-1, dtype=torch.int32)  # (B, S, N), non-decreasing
+    j = torch.arange(1, k + 1, dtype=torch.int32, device=xyz.device).expand(B, S, k)
+    idx = torch.searchsorted(count, j.contiguous())  # (B, S, k), N where fewer than j
     first = idx[..., :1]  # (B, S, 1)
     first = torch.where(first == N, torch.zeros_like(first), first)
-    idx = torch.where(idx == N, first, idx)  # (B, S, k_eff)
-    if k_eff < k:
-        idx = torch.cat([idx, first.expand(*idx.shape[:2], k - k_eff)], dim=-1)  # (B, S, k)
-    return idx
+    return torch.where(idx == N, first, idx)  # (B, S, k)
 
 
 def ball_query_naive(
@@ -118,18 +116,138 @@ def ball_query_naive(
 
 
 def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """x: (B, N, C), idx: (B, ...) int64 -> (B, ..., C)."""
-    B = x.shape[0]
+    """x: (B, N, C), idx: (B, ...) int64 -> (B, ..., C).
+
+    Rows are copied with one ``index_select`` over the flattened (B*N, C) array: on a CPU that
+    is several times faster than ``torch.gather`` with an index expanded over C.
+    """
+    B, N, C = x.shape
     flat = idx.reshape(B, -1)  # (B, S*K)
-    out = torch.gather(x, 1, flat.unsqueeze(-1).expand(-1, -1, x.shape[-1]))  # (B, S*K, C)
-    return out.reshape(*idx.shape, x.shape[-1])
+    if B > 1:
+        flat = flat + N * torch.arange(B, device=idx.device).unsqueeze(1)
+    out = x.reshape(B * N, C).index_select(0, flat.reshape(-1))  # (B*S*K, C)
+    return out.view(*idx.shape, C)
 
 
 # --- modules ---------------------------------------------------------------------------------
 
 
-def shared_mlp(channels: list[int]) -> nn.Sequential:
-    """1x1 convolutions + BatchNorm + ReLU over a (B, C, S, K) grouped tensor."""
+def batch_norm_last(bn: nn.modules.batchnorm._BatchNorm, x: torch.Tensor) -> torch.Tensor:
+    """``bn`` (BatchNorm1d/2d) applied to a channels-last tensor (..., C): the statistics run over
+    every leading dimension, as BatchNorm does over (B, *spatial) of a channels-first one."""
+    if bn.training and bn.track_running_stats and bn.num_batches_tracked is not None:
+        bn.num_batches_tracked.add_(1)
+    if bn.momentum is None:  # cumulative moving average, as _BatchNorm.forward
+        momentum = 1.0 / float(bn.num_batches_tracked) if bn.training else 0.0
+    else:
+        momentum = bn.momentum
+    batch_stats = bn.training or bn.running_mean is None
+    track = not bn.training or bn.track_running_stats
+    y = nn.functional.batch_norm(
+        x.reshape(-1, x.shape[-1]),
+        bn.running_mean if track else None,
+        bn.running_var if track else None,
+        bn.weight,
+        bn.bias,
+        batch_stats,
+        momentum,
+        bn.eps,
+    )
+    return y.view(x.shape)
+
+
+def _linear_bn(
+    conv: nn.Module, bn: nn.Module | None, training: bool
+) -> tuple[torch.Tensor, torch.Tensor | None, bool]:
+    """A 1x1 conv's (C', C) weight and bias, with the following eval-mode BatchNorm folded in.
+
+    Returns (weight, bias, folded): ``folded`` False when ``bn`` is still to be applied (training,
+    or no BatchNorm)."""
+    w = conv.weight.flatten(1)
+    b = conv.bias
+    if bn is None or training or bn.running_mean is None:
+        return w, b, False
+    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)  # (C',)
+    shift = bn.bias - bn.running_mean * scale
+    if b is not None:
+        shift = shift + b * scale
+    return w * scale.unsqueeze(1), shift, True
+
+
+class PointwiseMLP(nn.Sequential):
+    """1x1 convolutions + BatchNorm (+ ReLU), evaluated channels-last.
+
+    The modules are the usual ``Conv1d/Conv2d(k=1)``, ``BatchNorm1d/2d`` and ``ReLU`` (so
+    checkpoints and parameter counts are those of the channels-first form), but ``forward`` takes
+    (..., C) and applies each 1x1 convolution as a matrix product over the last dimension, with an
+    eval-mode BatchNorm folded into it: on a CPU at batch 1 that is several times faster than
+    torch's 1x1 convolutions, and a max-pool over a ball's K neighbours then reduces a non-inner
+    dimension, which vectorises.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (..., C_in) -> (..., C_out)
+        return self._run(x, 0)
+
+    def pool_grouped(
+        self,
+        xyz: torch.Tensor,
+        centres: torch.Tensor,
+        radius: float,
+        feats: torch.Tensor | None,
+        nbr: torch.Tensor,
+    ) -> torch.Tensor:
+        """max over K of ``forward(cat([(xyz[nbr] - centre) / radius, feats[nbr]], -1))``.
+
+        xyz: (B, N, 3); centres: (B, S, 3); feats: (B, N, C) or None; nbr: (B, S, K) indices.
+        Returns (B, S, C_out).  The first layer is linear, so it is applied once per point (and
+        once per centre for the ``- centre`` term) and the result gathered, instead of once per
+        (centre, neighbour) pair.  In eval mode a single Conv-BN-ReLU layer pools before its
+        per-centre offset and ReLU (both monotone per channel), so no (S, K, C') tensor but the
+        gathered one is ever formed.
+        """
+        mods = list(self)
+        bn = (
+            mods[1]
+            if len(mods) > 1 and isinstance(mods[1], nn.modules.batchnorm._BatchNorm)
+            else None
+        )
+        w, b, folded = _linear_bn(mods[0], bn, self.training)
+        w_xyz = w[:, :3] / radius  # (C', 3)
+        per_point = nn.functional.linear(xyz, w_xyz)  # (B, N, C')
+        if feats is not None:
+            per_point = per_point + nn.functional.linear(feats, w[:, 3:])
+        offset = -nn.functional.linear(centres, w_xyz)  # (B, S, C'): - W c / r (+ bias)
+        if b is not None:
+            offset = offset + b
+        rest = 2 if folded else 1
+        if folded and len(mods) == rest + 1 and isinstance(mods[rest], nn.ReLU):
+            pooled = gather_points(per_point, nbr).amax(dim=2)  # (B, S, C')
+            return torch.relu(pooled + offset)
+        y = gather_points(per_point, nbr) + offset.unsqueeze(2)  # (B, S, K, C')
+        return self._run(y, rest).amax(dim=2)
+
+    def _run(self, x: torch.Tensor, start: int) -> torch.Tensor:
+        mods = list(self)
+        i = start
+        while i < len(mods):
+            m = mods[i]
+            if isinstance(m, nn.Conv1d | nn.Conv2d):
+                nxt = mods[i + 1] if i + 1 < len(mods) else None
+                bn = nxt if isinstance(nxt, nn.modules.batchnorm._BatchNorm) else None
+                w, b, folded = _linear_bn(m, bn, self.training)
+                x = nn.functional.linear(x, w, b)
+                i += 2 if folded else 1
+                continue
+            if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                x = batch_norm_last(m, x)
+            else:
+                x = m(x)
+            i += 1
+        return x
+
+
+def shared_mlp(channels: list[int]) -> PointwiseMLP:
+    """1x1 convolutions + BatchNorm + ReLU over a channels-last (B, S, K, C) grouped tensor."""
     layers: list[nn.Module] = []
     for c_in, c_out in zip(channels[:-1], channels[1:], strict=True):
         layers += [
@@ -137,7 +255,7 @@ def shared_mlp(channels: list[int]) -> nn.Sequential:
             nn.BatchNorm2d(c_out),
             nn.ReLU(inplace=True),
         ]
-    return nn.Sequential(*layers)
+    return PointwiseMLP(*layers)
 
 
 @dataclass(frozen=True)
@@ -160,18 +278,26 @@ class SetAbstraction(nn.Module):
         self.out_channels = stage.channels[-1]
 
     def forward(
-        self, xyz: torch.Tensor, feats: torch.Tensor | None, fps: torch.Tensor | None = None
+        self,
+        xyz: torch.Tensor,
+        feats: torch.Tensor | None,
+        fps: torch.Tensor | None = None,
+        cache: dict | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``cache``: a dict shared by encoders that run on the same sampling plan; the ball
+        query of a level (same centres, radius and K) is then computed once."""
         s = self.stage
         if fps is None:
             fps = farthest_point_sample(xyz, s.npoint)  # (B, S)
         centres = gather_points(xyz, fps)  # (B, S, 3)
-        nbr = ball_query(xyz, centres, s.radius, s.nsample)  # (B, S, K)
-        rel = (gather_points(xyz, nbr) - centres.unsqueeze(2)) / s.radius  # (B, S, K, 3)
-        grouped = rel if feats is None else torch.cat([rel, gather_points(feats, nbr)], -1)
-        g = grouped.permute(0, 3, 1, 2)  # (B, 3+C, S, K)
-        out = self.mlp(g).amax(dim=-1)  # (B, C', S)
-        return centres, out.transpose(1, 2)  # (B, S, 3), (B, S, C')
+        key = (id(fps), s.radius, s.nsample)
+        nbr = None if cache is None else cache.get(key)
+        if nbr is None:
+            nbr = ball_query(xyz, centres, s.radius, s.nsample)  # (B, S, K)
+            if cache is not None:
+                cache[key] = nbr
+        out = self.mlp.pool_grouped(xyz, centres, s.radius, feats, nbr)  # (B, S, C')
+        return centres, out  # (B, S, 3), (B, S, C')
 
 
 class CentroidEmbedding(nn.Module):
@@ -223,9 +349,11 @@ class PointNet2Encoder(nn.Module):
         self.stages = tuple(stages)
         self.n_tokens = stages[-1].npoint
 
-    def forward(self, xyz: torch.Tensor, plan: list[torch.Tensor] | None = None) -> torch.Tensor:
+    def forward(
+        self, xyz: torch.Tensor, plan: list[torch.Tensor] | None = None, cache: dict | None = None
+    ) -> torch.Tensor:
         plan = plan if plan is not None else sampling_plan(xyz, self.stages)
         feats = None
         for sa, fps in zip(self.sa, plan, strict=True):
-            xyz, feats = sa(xyz, feats, fps)  # (B, S, 3), (B, S, C)
+            xyz, feats = sa(xyz, feats, fps, cache)  # (B, S, 3), (B, S, C)
         return self.proj(feats) + self.pos(xyz)  # (B, T, width)

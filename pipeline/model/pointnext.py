@@ -14,10 +14,10 @@ from torch import nn
 
 from pipeline.model.pointnet2 import (
     CentroidEmbedding,
+    PointwiseMLP,
     SAStage,
     SetAbstraction,
     ball_query,
-    gather_points,
     sampling_plan,
     shared_mlp,
 )
@@ -30,7 +30,7 @@ class InvResMLP(nn.Module):
         super().__init__()
         self.radius, self.nsample = radius, nsample
         self.aggregate = shared_mlp([3 + channels, channels])
-        self.pointwise = nn.Sequential(
+        self.pointwise = PointwiseMLP(
             nn.Conv1d(channels, expansion * channels, 1, bias=False),
             nn.BatchNorm1d(expansion * channels),
             nn.ReLU(inplace=True),
@@ -41,11 +41,9 @@ class InvResMLP(nn.Module):
 
     def forward(self, xyz: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         nbr = ball_query(xyz, xyz, self.radius, self.nsample)  # (B, S, K)
-        rel = (gather_points(xyz, nbr) - xyz.unsqueeze(2)) / self.radius  # (B, S, K, 3)
-        g = torch.cat([rel, gather_points(feats, nbr)], -1).permute(0, 3, 1, 2)  # (B, 3+C, S, K)
-        y = self.aggregate(g).amax(dim=-1)  # (B, C, S)
-        y = self.pointwise(y)  # (B, C, S)
-        return self.act(y + feats.transpose(1, 2)).transpose(1, 2)  # (B, S, C)
+        y = self.aggregate.pool_grouped(xyz, xyz, self.radius, feats, nbr)  # (B, S, C)
+        y = self.pointwise(y)  # (B, S, C)
+        return self.act(y + feats)  # (B, S, C)
 
 
 def default_stages(centroids: int) -> tuple[SAStage, SAStage]:
@@ -72,7 +70,7 @@ class PointNeXtEncoder(nn.Module):
     ) -> None:
         super().__init__()
         stages = stages or default_stages(centroids)
-        self.stem = nn.Sequential(
+        self.stem = PointwiseMLP(
             nn.Conv1d(3, stem_width, 1, bias=False),
             nn.BatchNorm1d(stem_width),
             nn.ReLU(inplace=True),
@@ -91,11 +89,13 @@ class PointNeXtEncoder(nn.Module):
         self.stages = tuple(stages)
         self.n_tokens = stages[-1].npoint
 
-    def forward(self, xyz: torch.Tensor, plan: list[torch.Tensor] | None = None) -> torch.Tensor:
+    def forward(
+        self, xyz: torch.Tensor, plan: list[torch.Tensor] | None = None, cache: dict | None = None
+    ) -> torch.Tensor:
         plan = plan if plan is not None else sampling_plan(xyz, self.stages)
-        feats = self.stem(xyz.transpose(1, 2)).transpose(1, 2)  # (B, P, C0)
+        feats = self.stem(xyz)  # (B, P, C0)
         for sa, blocks, fps in zip(self.sa, self.blocks, plan, strict=True):
-            xyz, feats = sa(xyz, feats, fps)  # (B, S, 3), (B, S, C)
+            xyz, feats = sa(xyz, feats, fps, cache)  # (B, S, 3), (B, S, C)
             for block in blocks:
                 feats = block(xyz, feats)  # (B, S, C)
         return self.proj(feats) + self.pos(xyz)  # (B, T, width)

@@ -89,6 +89,24 @@ class ResNet18(nn.Module):
         return self.fc(torch.flatten(f.mean(dim=(2, 3)), 1))  # (B, num_classes)
 
 
+def fuse_resnet_bn(net: ResNet18) -> ResNet18:
+    """Fold every BatchNorm of an eval-mode ``net`` into the convolution before it, in place
+    (the BatchNorms become ``nn.Identity``).  For inference only."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    if net.training:
+        raise ValueError("fuse_resnet_bn: call .eval() first (training needs the BatchNorms)")
+    net.conv1, net.bn1 = fuse_conv_bn_eval(net.conv1, net.bn1), nn.Identity()
+    for block in net.modules():
+        if isinstance(block, BasicBlock):
+            block.conv1, block.bn1 = fuse_conv_bn_eval(block.conv1, block.bn1), nn.Identity()
+            block.conv2, block.bn2 = fuse_conv_bn_eval(block.conv2, block.bn2), nn.Identity()
+            if block.downsample is not None:
+                conv, bn = block.downsample
+                block.downsample = nn.Sequential(fuse_conv_bn_eval(conv, bn), nn.Identity())
+    return net
+
+
 def load_backbone(net: ResNet18, checkpoint: Path | str) -> None:
     """Load a user state dict (e.g. torchvision's ImageNet ``resnet18``) into ``net`` in place.
 

@@ -47,6 +47,7 @@ scoring:
   approach_angles: 4
   surface_points: 2000
   visible_tol_m: 0.004
+  com_sigma_m: 0.03       # antipodal: score x exp(-(d/sigma)^2), d = closing line to the estimated centre of mass
 optimum:
   top_m: 16               # best views clustered (paper 800 of 1500; see README: 64 of 128 gave weak labels)
   eps_scale: 1.5          # DBSCAN eps = eps_scale x median 4-NN distance of the top-M views

@@ -138,6 +138,12 @@ class ScoringConfig(_Section):
     )
     surface_points: int = Field(2000, ge=2000, description="mesh samples for visible_surface")
     visible_tol_m: float = Field(0.004, gt=0)
+    com_sigma_m: float = Field(
+        0.03,
+        ge=0,
+        description="antipodal: grasps are weighted by exp(-(d / sigma)^2), d = grasp centre to "
+        "the observed cloud's centroid (gravity torque about the closing axis); 0 = off",
+    )
 
 
 class OptimumConfig(_Section):

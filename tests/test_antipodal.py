@@ -10,7 +10,10 @@ from pipeline.config import ScoringConfig
 from pipeline.errors import MvpError
 from pipeline.grasps import antipodal, collision, gripper
 
-CFG = ScoringConfig(n_candidates=256, repeats=1)
+# The geometric terms (friction cone, support, far side, collisions) are tested with the
+# centring term off, on boxes whose size isolates each term; centring has its own tests below.
+CFG = ScoringConfig(n_candidates=256, repeats=1, com_sigma_m=0.0)
+CENTRED = ScoringConfig(n_candidates=256, repeats=1)  # the default: centring on (3 cm)
 CENTRE = np.array([0.0, 0.0, 0.45])
 HALF = (0.02, 0.05, 0.05)  # 4 cm narrow along box x; 10 cm (too wide for the hand) otherwise
 
@@ -157,7 +160,9 @@ def test_deterministic_for_rng_state():
     np.testing.assert_array_equal(a.scores, b.scores)
 
 
-def test_vectorised_matches_naive():
+@pytest.mark.parametrize("cfg", [CFG, CENTRED], ids=["geometric", "centred"])
+def test_vectorised_matches_naive(cfg):
+    CFG = cfg  # noqa: N806  (the body is the same for both configs)
     pts = subsample(raycast_box(HALF, yaw(20), CENTRE), 600)
     scene = _wall(0.06)
     table = (np.array([0.0, -1.0, 0.0]), 0.05)
@@ -198,3 +203,53 @@ def test_empty_and_bad_input():
         antipodal.detect(
             np.full((50, 3), 0.4), np.zeros((0, 3)), rng, CFG, table=(np.zeros(3), 0.0)
         )
+
+
+# --- centring: grasps far from the centre of mass slip ------------------------------------------
+SMALL = (0.02, 0.025, 0.03)  # a catalog-sized box (4 x 5 x 6 cm): the hand closes on any side
+
+
+def _line_distance(g, centre):
+    r = centre - g.poses[:, :3, 3]
+    x = g.poses[:, :3, 0]
+    return np.linalg.norm(r - np.sum(r * x, axis=1, keepdims=True) * x, axis=1)
+
+
+def test_centre_of_mass_estimate_looks_behind_the_visible_side():
+    pts = raycast_box(SMALL, yaw(30), CENTRE)  # two faces seen, the back half hidden
+    plain = np.linalg.norm(pts.mean(axis=0) - CENTRE)
+    est = np.linalg.norm(antipodal.centre_of_mass_estimate(pts) - CENTRE)
+    assert plain > 0.01  # the seen side's centroid sits well in front of the centre
+    assert est < 0.4 * plain
+
+
+def test_centring_scales_each_score_by_the_line_distance():
+    pts = subsample(raycast_box(SMALL, yaw(30), CENTRE))
+    obs = antipodal.prepare(pts, np.zeros((0, 3), np.float32))
+    rng = np.random.default_rng(5)
+    idx, x, phi = antipodal.sample_candidates(obs, rng, CFG)
+    P, _, S0 = antipodal.score_grasps(obs, idx[:20], x[:20], phi[:20], CFG)
+    _, _, S1 = antipodal.score_grasps(obs, idx[:20], x[:20], phi[:20], CENTRED)
+    flat = P.reshape(-1, 4, 4)
+    d = _line_distance(type("G", (), {"poses": flat})(), obs.centroid)
+    np.testing.assert_allclose(S1.ravel(), S0.ravel() * np.exp(-((d / 0.03) ** 2)), atol=1e-12)
+    assert S0.max() > 0
+
+
+def test_centring_picks_grasps_through_the_centre():
+    """Top-10 closing lines pass nearer the true centre with centring on (1.1 vs 1.8 cm, mean
+    over three yaws of a catalog-sized box)."""
+    d_plain, d_centred = [], []
+    for deg in (0, 30, 60):
+        pts = subsample(raycast_box(SMALL, yaw(deg), CENTRE))
+        plain = best_grasp(pts)
+        obs = antipodal.prepare(pts, np.zeros((0, 3), np.float32))
+        rng = np.random.default_rng(0)
+        centred = max(
+            (antipodal.detect_observation(obs, rng, CENTRED) for _ in range(3)),
+            key=lambda g: g.scores[0] if len(g) else -1,
+        )
+        assert len(plain) >= 10 and len(centred) >= 10
+        d_plain.append(_line_distance(plain, CENTRE)[:10].mean())
+        d_centred.append(_line_distance(centred, CENTRE)[:10].mean())
+    assert np.mean(d_centred) < 0.75 * np.mean(d_plain)

@@ -75,6 +75,7 @@ SCENE_REACH_M = 0.3  # farther scene points never reach the hand, pre-grasp incl
 TABLE_TOL_M = 0.002
 TABLE_CLEAR_M = 0.003  # fingertips are backed off to this height above the table
 MAX_DEPTH_SHIFT_M = gripper.FINGER_DEPTH_M / 2 - 0.005  # keeps the contact on the pads
+COM_DEPTH_PER_STD = 0.93  # centre of mass behind the seen centroid, in lateral std (fitted)
 APPROACH_SPAN = 3 * np.pi / 8  # approach angles span +-this about the viewing direction
 
 FREE, SURFACE, OCCLUDED = 0, 1, 2
@@ -132,6 +133,7 @@ class Observation:
     zbuf:    the z-buffer of object + scene points
     table:   (n (3,), d) plane n.p + d = 0, n up, camera frame, or None
     n_ref:   median number of object points within PAD_RADIUS_M of a point (support scale)
+    centroid: (3,) the centre-of-mass estimate (:func:`centre_of_mass_estimate`)
     """
 
     points: np.ndarray
@@ -141,6 +143,7 @@ class Observation:
     zbuf: ZBuffer
     table: tuple[np.ndarray, float] | None
     n_ref: float
+    centroid: np.ndarray
 
 
 def _check_cloud(name: str, pts: np.ndarray) -> np.ndarray:
@@ -266,7 +269,24 @@ def prepare(
         zbuf=build_zbuffer(obj, scene),
         table=table,
         n_ref=max(float(n_ref), 1.0),
+        centroid=centre_of_mass_estimate(work),
     )
+
+
+def centre_of_mass_estimate(points: np.ndarray) -> np.ndarray:
+    """The object's centre from one view: the observed cloud's centroid moved along its viewing
+    ray by ``COM_DEPTH_PER_STD`` x the cloud's lateral standard deviation (its half size across
+    the ray).  A single view sees only the near side, whose centroid lies in front of the centre
+    of mass: by 1.41 cm (sd 0.46) over 240 rendered views of the similar objects, against
+    0.19 cm across the ray; the rule leaves 0.49 cm of error instead of 1.43 and scales with the
+    object (a sphere's visible side gives 4/3, a face-on cube's 1.7)."""
+    p = np.asarray(points, dtype=np.float64)
+    m = p.mean(axis=0)
+    ray = m / max(float(np.linalg.norm(m)), 1e-9)
+    q = p - m
+    lateral = q - np.outer(q @ ray, ray)
+    var = np.linalg.eigvalsh(lateral.T @ lateral / len(p))[-2:]  # the two across the ray
+    return m + COM_DEPTH_PER_STD * float(np.mean(np.sqrt(np.maximum(var, 0.0)))) * ray
 
 
 def _cone(cfg: ScoringConfig) -> float:
@@ -345,8 +365,31 @@ def contact_terms(
         "opening": opening,
         "centre_s": (s_inner - CLEARANCE_M) / 2,
         "bounded": bounded,
+        # centring is left to the final score: ranked in here, it filled the kept contacts with
+        # central closings the hand cannot reach (a deep box: none survived collision)
         "first_pass": q_near * support_near * fits * np.where(bounded, far_face, U_SPACE),
     }
+
+
+def centring(
+    origins: np.ndarray, axes: np.ndarray, centroid: np.ndarray, sigma: float
+) -> np.ndarray:
+    """exp(-(d / sigma)^2), d = distance from ``centroid`` to the closing line (origin, axis).
+
+    A parallel-jaw grasp turns about its closing axis under gravity's torque, which grows with
+    the centre of mass's distance from that line; the observed cloud's centroid estimates the
+    centre of mass.  Measured over 2382 executed top-5 grasps of random views (similar group):
+    SR 0.67 / 0.56 / 0.38 / 0.16 at grasp-centre offsets from the true centre of < 1 / 1-2 /
+    2-3 / 3-4.5 cm, the extra failures mostly drops during the lift; sigma 3 cm follows that
+    fall-off.  ``sigma`` 0 turns the term off.  origins, axes: (G, 3); returns (G,).
+    """
+    if sigma <= 0:
+        return np.ones(len(origins))
+    r = np.asarray(centroid, dtype=np.float64) - np.asarray(origins, dtype=np.float64)
+    ax = np.asarray(axes, dtype=np.float64)
+    along = np.sum(r * ax, axis=-1, keepdims=True)
+    d2 = np.sum(np.square(r - along * ax), axis=-1)
+    return np.exp(-d2 / (sigma * sigma))
 
 
 def _approach_basis(p1: np.ndarray, x: np.ndarray, down: np.ndarray) -> np.ndarray:
@@ -463,6 +506,7 @@ def score_grasps(
     far = np.repeat(np.where(t["bounded"], t["far_face"], U_SPACE), A)
     base = np.repeat(t["q_near"] * t["support_near"] * t["fits"], A)
     scores = base * ((1.0 - occ) * far + occ * U_SPACE) * ~hit
+    scores = scores * centring(flat[:, :3, 3], flat[:, :3, 0], obs.centroid, cfg.com_sigma_m)
     return poses, openings.reshape(C, A), scores.reshape(C, A)
 
 
@@ -545,7 +589,10 @@ def score_grasps_naive(
             samples = _finger_samples(np.array([opening]))[0]
             occ = np.mean([obs.zbuf.classify((R @ sp + o)[None])[0] == OCCLUDED for sp in samples])
             far = (1.0 - occ) * (far_face if bounded else U_SPACE) + occ * U_SPACE
-            scores[c, a] = 0.0 if hit else q_near * support_near * fits * far
+            r = obs.centroid - o
+            d = float(np.linalg.norm(r - (r @ R[:, 0]) * R[:, 0]))
+            com = np.exp(-((d / cfg.com_sigma_m) ** 2)) if cfg.com_sigma_m > 0 else 1.0
+            scores[c, a] = 0.0 if hit else q_near * support_near * fits * far * com
     return poses, openings, scores
 
 

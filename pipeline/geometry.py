@@ -140,27 +140,31 @@ DENSE_CELLS_MAX = 1 << 24  # cells of the reusable first-index table (128 MB of 
 def voxelise(points: np.ndarray, voxel: float) -> np.ndarray:
     """First point of each occupied ``voxel``-metre cell, in input order (deterministic).
 
-    Cells are ``floor(points / voxel)``.  The first point of a cell is the one whose index
-    survives a minimum over the cell in a reusable lookup table of which only the touched entries
-    are reset: O(n), no sort and no scan of the table (render's scene clouds and the antipodal
-    detector call this per view).  Bounding boxes beyond ``DENSE_CELLS_MAX`` cells sort instead.
+    Cells are ``floor(points / voxel)``.  A point whose predecessor shares its cell is never the
+    cell's first, so only the starts of runs go on (pixel-ordered clouds, as render's, keep about
+    one point in three); their first per cell is the one whose index survives a minimum over the
+    cell in a reusable lookup table of which only the touched entries are reset: O(n), no sort
+    and no scan of the table (render's scene clouds and the antipodal detector call this per
+    view).  Bounding boxes beyond ``DENSE_CELLS_MAX`` cells sort instead.
     """
     if len(points) == 0:
         return points
-    # (3, n): per-axis reductions on contiguous rows (axis-0 reductions of (n, 3) were 10x slower)
-    keys = np.ascontiguousarray(np.floor(points / voxel).astype(np.int64).T)
-    keys -= keys.min(axis=1)[:, None]
-    span = keys.max(axis=1) + 1
+    n = len(points)
+    # per-axis keys on 1-D arrays (reductions over axis 0 of (n, 3) were 10x slower)
+    k = [np.floor(points[:, a] / voxel).astype(np.int64) for a in range(3)]
+    lo = [int(c.min()) for c in k]
+    span = [int(c.max()) - m + 1 for c, m in zip(k, lo, strict=True)]
     # one int64 per voxel: a 1-D key is ~4x faster than np.unique(axis=0) on rows
-    flat = (keys[0] * span[1] + keys[1]) * span[2] + keys[2]
-    n, cells = len(points), int(np.prod(span))
+    flat = ((k[0] - lo[0]) * span[1] + (k[1] - lo[1])) * span[2] + (k[2] - lo[2])
+    cells = span[0] * span[1] * span[2]
     if cells > DENSE_CELLS_MAX:
         _, first = np.unique(flat, return_index=True)
         return points[np.sort(first)]
+    cand = np.flatnonzero(np.concatenate(([True], flat[1:] != flat[:-1])))  # run starts
+    fc = flat[cand]
     if len(_FIRST[0]) < cells:
         _FIRST[0] = np.empty(cells, dtype=np.int64)
     table = _FIRST[0]
-    idx = np.arange(n, dtype=np.int64)
-    table[flat] = n
-    np.minimum.at(table, flat, idx)
-    return points[table[flat] == idx]
+    table[fc] = n
+    np.minimum.at(table, fc, cand)
+    return points[cand[table[fc] == cand]]

@@ -225,16 +225,36 @@ def split_observations(
         s = max(1, int(vox * min(K.fx, K.fy) / (2.0 * max(cz + r, 1e-3))))
         d, g = depth[j, ::s, ::s], geom[j, ::s, ::s]
         # beyond cz + r is also nearer than the far plane (cz + r < far for admissible views)
-        sel = (g >= 0) & (np.abs(d - np.float32(cz)) <= np.float32(r))
-        sel &= ~(g == geoms[0] if len(geoms) == 1 else np.isin(g, geoms))
-        v, u = np.divmod(np.flatnonzero(sel), sel.shape[1])
-        z = d[v, u]
-        x = (u * s - np.float32(K.cx)) * (z / np.float32(K.fx))
-        y = (v * s - np.float32(K.cy)) * (z / np.float32(K.fy))
-        near = np.flatnonzero((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2 <= r * r)
-        pts = np.stack([x[near], y[near], z[near]], axis=-1).astype(np.float32)
+        sel = np.abs(d - np.float32(cz)) <= np.float32(r)
+        sel &= g >= 0
+        sel &= g != geoms[0] if len(geoms) == 1 else ~np.isin(g, geoms)
+        i = np.flatnonzero(sel)
+        ru, rv = _pixel_offsets(K, sel.shape, s)  # u*s - cx, v*s - cy per grid cell
+        z = d.ravel()[i]
+        x = ru[i] * (z / np.float32(K.fx))
+        y = rv[i] * (z / np.float32(K.fy))
+        dx, dy, dz = x - cx, y - cy, z - cz
+        near = np.flatnonzero(dx * dx + dy * dy + dz * dz <= r * r)
+        pts = np.empty((len(near), 3), np.float32)
+        pts[:, 0], pts[:, 1], pts[:, 2] = x[near], y[near], z[near]
         scenes.append(voxelise(pts, vox))
     return objs, scenes, mask
+
+
+_OFFSETS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pixel_offsets(K: Intrinsics, shape: tuple[int, int], s: int):
+    """(u*s - cx, v*s - cy) for every cell of an (h, w) grid of stride ``s``, flattened, float64
+    (as the int - float32 arithmetic they replace, so the clouds are bit-identical); cached."""
+    key = (K.fx, K.fy, K.cx, K.cy, shape, s)
+    if key not in _OFFSETS:
+        h, w = shape
+        u = np.arange(w, dtype=np.int64) * s - np.float32(K.cx)
+        v = np.arange(h, dtype=np.int64) * s - np.float32(K.cy)
+        _OFFSETS.clear()
+        _OFFSETS[key] = (np.tile(u, h), np.repeat(v, w))
+    return _OFFSETS[key]
 
 
 def split_observation(

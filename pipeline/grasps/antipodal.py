@@ -29,13 +29,17 @@ Per candidate (contact ``p1`` sampled from the object cloud, outward normal ``n1
    direction so the hand travels through seen space): collision of the three hand boxes with the
    object and scene clouds, scene points between the fingers, any box corner below the table
    plane -> score 0; the fraction ``occ`` of finger sample points in OCCLUDED space blends the far
-   term toward ``U_SPACE``.
+   term toward ``U_SPACE``;
+6. centring: gravity turns a grasp about its closing axis, so the score is multiplied by
+   ``exp(-(d / sigma)^2)``, d = the closing line's distance to the centre-of-mass estimate
+   (:func:`centre_of_mass_estimate`: the seen centroid moved back along the ray), sigma =
+   ``scoring.com_sigma_m`` (0 = off).
 
-    score = q_near * support_near * ((1 - occ) * far_face + occ * U_SPACE)   in [0, 1]
+    score = q_near * support_near * ((1 - occ) * far_face + occ * U_SPACE) * centring   in [0, 1]
 
 so how much of the object's graspable extent the view reveals (a silhouette that bounds the
-closing, a far face that is observed) is what lifts a view's scores: the signal the pipeline
-learns.  :func:`score_grasps` is the vectorised scorer, :func:`score_grasps_naive` its loop
+closing, a far face that is observed, the shape behind the seen centroid) is what lifts a view's
+scores: the signal the pipeline learns.  :func:`score_grasps` is the vectorised scorer, :func:`score_grasps_naive` its loop
 reference (``tests/test_antipodal.py`` checks they agree).
 """
 

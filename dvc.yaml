@@ -5,6 +5,7 @@ stages:
     cmd: mvp render --out data/views --params params.yaml
     deps:
       - pipeline/render.py
+      - pipeline/clouds.py
       - pipeline/views.py
       - pipeline/geometry.py
       - pipeline/sim
@@ -60,6 +61,7 @@ stages:
       - pipeline/dataset/samples.py
       - pipeline/dataset/preprocess.py
       - pipeline/render.py
+      - pipeline/clouds.py
       - pipeline/views.py
       - pipeline/geometry.py
       - pipeline/config.py
@@ -117,6 +119,7 @@ stages:
       - pipeline/dataset/samples.py
       - pipeline/dataset/preprocess.py
       - pipeline/render.py
+      - pipeline/clouds.py
       - pipeline/views.py
       - pipeline/geometry.py
       - pipeline/config.py

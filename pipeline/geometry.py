@@ -7,6 +7,8 @@ along -z with y up: ``R_cv = R_mj @ diag(1, -1, -1)``, converted only here.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -133,7 +135,7 @@ def transform_points(points: np.ndarray, t: np.ndarray, R: np.ndarray) -> np.nda
     return np.asarray(points) @ np.asarray(R).T + np.asarray(t)
 
 
-_FIRST: list[np.ndarray] = [np.empty(0, dtype=np.int64)]
+_FIRST = threading.local()  # per thread: the reusable first-index table of voxelise()
 DENSE_CELLS_MAX = 1 << 24  # cells of the reusable first-index table (128 MB of int64 at most)
 
 
@@ -162,9 +164,9 @@ def voxelise(points: np.ndarray, voxel: float) -> np.ndarray:
         return points[np.sort(first)]
     cand = np.flatnonzero(np.concatenate(([True], flat[1:] != flat[:-1])))  # run starts
     fc = flat[cand]
-    if len(_FIRST[0]) < cells:
-        _FIRST[0] = np.empty(cells, dtype=np.int64)
-    table = _FIRST[0]
+    table = getattr(_FIRST, "table", None)
+    if table is None or len(table) < cells:
+        table = _FIRST.table = np.empty(cells, dtype=np.int64)
     table[fc] = n
     np.minimum.at(table, fc, cand)
     return points[cand[table[fc] == cand]]

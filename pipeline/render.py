@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import hashlib
 import os
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pipeline.clouds import CloudSplitter, decode_frame
 from pipeline.config import CameraConfig, ComputeConfig, Params, RenderConfig, SceneConfig
 from pipeline.errors import MvpError
 from pipeline.geometry import voxelise
@@ -144,19 +146,17 @@ class ViewRenderer:
             mj.mjr_readPixels(self._rgb_buf, self._depth_buf, self._rect, self._ctx)
         finally:
             np.copyto(scn.flags, flags)
-        depth = (self._d / (self._depth_buf[::-1].astype(np.float64) + self._c)).astype(np.float32)
         # segmentation colour -> segid + 1 (0 = background) -> geom id (-1 for non-geoms)
-        rgb = self._rgb_buf[::-1]
         lut = np.full(max(256, scn.ngeom + 2), -1, np.int32)  # beyond ngeom: -1
         for g in scn.geoms[: scn.ngeom]:
             if g.segid != -1 and g.objtype == int(mj.mjtObj.mjOBJ_GEOM):
                 lut[g.segid + 1] = g.objid
-        if scn.ngeom < 255:  # ids fit the red channel (green and blue are 0)
-            geom = lut[rgb[..., 0]]
-        else:
-            ids = rgb.astype(np.int32)
-            segid = ids[..., 0] | (ids[..., 1] << 8) | (ids[..., 2] << 16)
-            geom = lut[np.minimum(segid, len(lut) - 1)]
+        depth = np.empty((self.height, self.width), np.float32)
+        geom = np.empty((self.height, self.width), np.int32)
+        # ids fit the red channel (green and blue are 0) below 255 scene geoms
+        decode_frame(
+            self._depth_buf, self._rgb_buf, lut, scn.ngeom >= 255, self._c, self._d, depth, geom
+        )
         rgb = None
         if self.rgb:
             mj.mjr_render(self._rect, scn, self._ctx)
@@ -176,7 +176,7 @@ def fixed_rows(points: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np
     return out, m
 
 
-def split_observations(
+def split_observations_reference(
     depth: np.ndarray,
     geom: np.ndarray,
     K: Intrinsics,
@@ -185,7 +185,8 @@ def split_observations(
     cfg: RenderConfig,
     far: float,
 ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    """Object and scene clouds (camera frame, unpadded) and object masks of B views at once.
+    """Object and scene clouds (camera frame, unpadded) and object masks of B views, in numpy:
+    the specification of :func:`split_observations`, which computes the same bytes compiled.
 
     ``depth``, ``geom``: (B, H, W) as :class:`Observation`; ``centres_cam``: (B, 3) the object
     centre in each camera.  The object cloud holds every object pixel, in row-major pixel order.
@@ -222,7 +223,7 @@ def split_observations(
         # per view, in float32 and on the strided grid: few, small temporaries (allocation of
         # large ones dominated the cost)
         cx, cy, cz = (float(x) for x in c[j])
-        s = max(1, int(vox * min(K.fx, K.fy) / (2.0 * max(cz + r, 1e-3))))
+        s = stride(K, cz, cfg)
         d, g = depth[j, ::s, ::s], geom[j, ::s, ::s]
         # beyond cz + r is also nearer than the far plane (cz + r < far for admissible views)
         sel = np.abs(d - np.float32(cz)) <= np.float32(r)
@@ -241,6 +242,55 @@ def split_observations(
     return objs, scenes, mask
 
 
+def stride(K: Intrinsics, centre_z: float, cfg: RenderConfig) -> int:
+    """Scene-cloud pixel stride: one voxel at the farthest scene depth spans ``2 s`` pixels."""
+    r, vox = cfg.scene_radius_m, cfg.scene_voxel_m
+    return max(1, int(vox * min(K.fx, K.fy) / (2.0 * max(centre_z + r, 1e-3))))
+
+
+_SPLITTERS = threading.local()  # buffers and voxel table per thread (dask workers may thread)
+
+
+def split_observations(
+    depth: np.ndarray,
+    geom: np.ndarray,
+    K: Intrinsics,
+    object_geoms: np.ndarray,
+    centres_cam: np.ndarray,
+    cfg: RenderConfig,
+    far: float,
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """Object and scene clouds (camera frame, unpadded) and object masks of B views at once.
+
+    Byte for byte :func:`split_observations_reference` (see there for what the clouds hold),
+    in one compiled pass per view (:mod:`pipeline.clouds`); a view whose voxel box would exceed
+    :data:`pipeline.clouds.CELLS_MAX` cells goes through the reference.
+    """
+    b = len(depth)
+    c = np.asarray(centres_cam, dtype=np.float64).reshape(b, 3)
+    objs, scenes, masks = [], [], np.empty(depth.shape, bool)
+    for j in range(b):
+        o, sc, masks[j] = _split_one(depth[j], geom[j], K, object_geoms, c[j], cfg, far)
+        objs.append(o)
+        scenes.append(sc)
+    return objs, scenes, masks
+
+
+def _split_one(depth, geom, K, object_geoms, centre, cfg, far):
+    """One view of :func:`split_observations` (object cloud, scene cloud, mask)."""
+    r, vox = cfg.scene_radius_m, cfg.scene_voxel_m
+    splitter = getattr(_SPLITTERS, "splitter", None)
+    if splitter is None:
+        splitter = _SPLITTERS.splitter = CloudSplitter()
+    out = splitter.split(depth, geom, object_geoms, K, centre, r, vox, stride(K, centre[2], cfg))
+    if out is None:
+        o, sc, m = split_observations_reference(
+            depth[None], geom[None], K, object_geoms, np.asarray(centre)[None], cfg, far
+        )
+        out = (o[0], sc[0], m[0])
+    return out
+
+
 _OFFSETS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -248,13 +298,15 @@ def _pixel_offsets(K: Intrinsics, shape: tuple[int, int], s: int):
     """(u*s - cx, v*s - cy) for every cell of an (h, w) grid of stride ``s``, flattened, float64
     (as the int - float32 arithmetic they replace, so the clouds are bit-identical); cached."""
     key = (K.fx, K.fy, K.cx, K.cy, shape, s)
-    if key not in _OFFSETS:
+    offsets = _OFFSETS.get(key)
+    if offsets is None:
         h, w = shape
         u = np.arange(w, dtype=np.int64) * s - np.float32(K.cx)
         v = np.arange(h, dtype=np.int64) * s - np.float32(K.cy)
+        offsets = (np.tile(u, h), np.repeat(v, w))
         _OFFSETS.clear()
-        _OFFSETS[key] = (np.tile(u, h), np.repeat(v, w))
-    return _OFFSETS[key]
+        _OFFSETS[key] = offsets
+    return offsets
 
 
 def split_observation(
@@ -266,10 +318,8 @@ def split_observation(
     far: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One view of :func:`split_observations`: object cloud, scene cloud and object mask."""
-    objs, scenes, mask = split_observations(
-        obs.depth[None], obs.geom[None], K, object_geoms, np.asarray(centre_cam)[None], cfg, far
-    )
-    return objs[0], scenes[0], mask[0]
+    centre = np.asarray(centre_cam, dtype=np.float64)
+    return _split_one(obs.depth, obs.geom, K, object_geoms, centre, cfg, far)
 
 
 def canonical_pose(obj: CatalogObject, scene: SceneConfig, camera: CameraConfig) -> np.ndarray:
@@ -320,26 +370,17 @@ def render_object(obj: CatalogObject, params: Params) -> dict[str, Any]:
     scn_cnt = np.zeros(n, np.int32)
     masks = np.zeros((n, K.height, K.width), np.uint8) if cfg.save_masks else None
     vr = ViewRenderer(model, params.camera)
-    batch = max(1, min(32, n, (64 << 20) // (8 * K.height * K.width)))  # <= 64 MB of frames
-    depth = np.empty((batch, K.height, K.width), np.float32)
-    geom = np.empty((batch, K.height, K.width), np.int32)
-    centres = np.empty((batch, 3))
+    # the object centre in each camera frame
+    R = quat_to_matrix(poses[:, 3:])
     try:
-        for k0 in range(0, n, batch):
-            ks = range(k0, min(n, k0 + batch))
-            for j, k in enumerate(ks):
-                obs = vr.render(poses[k])
-                depth[j], geom[j] = obs.depth, obs.geom
-                centres[j] = quat_to_matrix(poses[k, 3:]).T @ (pose[:3] - poses[k, :3])
-            b = len(ks)
-            objs, scenes, ms = split_observations(
-                depth[:b], geom[:b], K, geoms, centres[:b], cfg, params.camera.far_m
-            )
-            for j, k in enumerate(ks):
-                obj_pts[k], obj_cnt[k] = fixed_rows(objs[j], cfg.n_points, rng)
-                scn_pts[k], scn_cnt[k] = fixed_rows(scenes[j], cfg.scene_points, rng)
-                if masks is not None:
-                    masks[k] = ms[j]
+        for k in range(n):
+            obs = vr.render(poses[k])
+            centre = R[k].T @ (pose[:3] - poses[k, :3])
+            o, sc, m = split_observation(obs, K, geoms, centre, cfg, params.camera.far_m)
+            obj_pts[k], obj_cnt[k] = fixed_rows(o, cfg.n_points, rng)
+            scn_pts[k], scn_cnt[k] = fixed_rows(sc, cfg.scene_points, rng)
+            if masks is not None:
+                masks[k] = m
     finally:
         vr.close()
     arrays = {

@@ -15,12 +15,17 @@ offsets).  Every method then picks one view:
                  cloud's centroid with no roll instead of the predicted Δq: the labels' q_target
                  is such a look-at, so the position carries the decision and a rotation error
                  cannot push the target toward the image edge;
-* ``random``     a random admissible view;
+* ``random``     a random admissible view, looking at the observed centroid;
 * ``heuristic``  frontal (azimuth 0), mid distance, the highest elevation whose sight line clears
                  the compartment (FINDINGS.md: a strong rule in this scene);
 * ``oracle``     ``evaluate.oracle_views`` random admissible views, rendered and scored with the
                  configured quality function (``scoring.quality``); the best one (its decision
                  time includes the renders and scoring).
+
+No method is given the object's true pose: the admissible region of every relook (MVPNet's clamp,
+the random, heuristic and oracle draws) is built around, and the baselines look at, the initial
+cloud's centroid in the world (:func:`estimated_centre`); the true pose only sets up the scene,
+draws the initial camera and scores outcomes.
 
 At each view and for each detector in ``evaluate.detectors`` (the same views for all): observe
 (depth + segmentation -> target mask -> object cloud, scene cloud near the object, table plane;
@@ -484,6 +489,15 @@ def observed_centroid(view: View) -> np.ndarray:
     return view.cam_pose[:3] + R @ np.asarray(view.obj_points, dtype=np.float64).mean(axis=0)
 
 
+def estimated_centre(view: View, params: Params) -> np.ndarray:
+    """The object's position as the robot knows it from ``view``: the observed centroid, or,
+    with nothing seen, the point at the mean view distance on the optical axis."""
+    if len(view.obj_points):
+        return observed_centroid(view)
+    R = quat_to_matrix(view.cam_pose[3:])
+    return view.cam_pose[:3] + R[:, 2] * float(np.mean(params.views.distance_m))
+
+
 def _quality_view(
     view: View, world: World, job: Job, obj, scale: float, obj_pose: np.ndarray, k: int
 ):
@@ -586,7 +600,10 @@ def run_trial(
 
         net = _loaded_model(job.checkpoint, params)  # once per process, not decision time
         t = time.perf_counter()
-        opt_pose, clamped, predicted = predict_view(net, v0, centre, params, lay, sub("optimized"))
+        # what the robot knows of the object's position: the initial cloud's centroid; no method
+        # is given the true pose (it only sets up the scene and scores the outcome)
+        seen_c = estimated_centre(v0, params)
+        opt_pose, clamped, predicted = predict_view(net, v0, seen_c, params, lay, sub("optimized"))
         dt_opt = time.perf_counter() - t
         views["optimized"] = evaluate_view("optimized", opt_pose, dt_opt, 1)
 
@@ -598,17 +615,17 @@ def run_trial(
         )
 
         t = time.perf_counter()
-        r_pos = sample_positions(1, centre, params.views, lay, sub("random"))
-        r_pose = camera_poses(r_pos, centre)[0]
+        r_pos = sample_positions(1, seen_c, params.views, lay, sub("random"))
+        r_pose = camera_poses(r_pos, seen_c)[0]
         views["random"] = evaluate_view("random", r_pose, time.perf_counter() - t, 2)
 
         t = time.perf_counter()
-        h_pose = aimed_pose(heuristic_position(centre, params.views, lay), centre)
+        h_pose = aimed_pose(heuristic_position(seen_c, params.views, lay), seen_c)
         views["heuristic"] = evaluate_view("heuristic", h_pose, time.perf_counter() - t, 3)
 
         t = time.perf_counter()
-        o_pos = sample_positions(ev.oracle_views, centre, params.views, lay, sub("oracle"))
-        o_poses = camera_poses(o_pos, centre)
+        o_pos = sample_positions(ev.oracle_views, seen_c, params.views, lay, sub("oracle"))
+        o_poses = camera_poses(o_pos, seen_c)
         o_scores = [score(world.observe(p), 100 + i) for i, p in enumerate(o_poses)]
         o_best = o_poses[int(np.argmax(o_scores))]
         views["oracle"] = evaluate_view("oracle", o_best, time.perf_counter() - t, 4)
@@ -724,8 +741,9 @@ def run_declutter(job: Job, round_: int, detector: DetectFn | None = None, execu
                     attempt = len(log)
                     view = world.observe(cam0, target=i, from_s0=False)
                     if run == "optimized":
+                        seen_c = estimated_centre(view, params)
                         pose, _, _ = predict_view(
-                            net, view, world.centre(i), params, world.layout, sub(run, i, attempt)
+                            net, view, seen_c, params, world.layout, sub(run, i, attempt)
                         )
                         view = world.observe(pose, target=i, from_s0=False)
                     g = detector(view, sub("detect", run, i, attempt), params)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -12,6 +13,7 @@ from typer.testing import CliRunner
 from pipeline import evaluation as ev
 from pipeline.config import load_params
 from pipeline.errors import MvpError
+from pipeline.geometry import quat_to_matrix
 from pipeline.grasps.physics import GraspResult
 from pipeline.grasps.types import Grasps
 from pipeline.inference import checkpoint_payload, params_hash
@@ -129,6 +131,51 @@ def test_same_seed_same_trials_in_any_order(setup):
     poses("novel", 0)  # another trial first: no state may leak between trials
     np.testing.assert_array_equal(poses("similar", 1), alone)
     assert not np.allclose(poses("similar", 0), alone)
+
+
+def test_relooks_use_the_observed_centroid_not_the_true_pose(setup, monkeypatch):
+    """Random, heuristic and oracle cameras look at the initial cloud's centroid (what the robot
+    sees), which is also the centre of MVPNet's admissible region."""
+    p, ck = setup(evaluate__oracle_views=2)
+    job = ev.prepare_job(p, ck, {})
+    seen = []
+    estimate = ev.estimated_centre
+
+    def spy(view, params):
+        seen.append((view.cam_pose.copy(), estimate(view, params)))
+        return seen[-1][1]
+
+    monkeypatch.setattr(ev, "estimated_centre", spy)
+    dets = {"antipodal": scripted([WIN]), "tsdf": scripted([LOSE])}
+    r = ev.run_trial(job, "similar", 0, dets, ScriptedExecutor(), constant_quality)
+    assert len(seen) == 1
+    cam0, c = seen[0]
+    np.testing.assert_array_equal(cam0, r.views["initial"].cam_pose)
+    truth = ev.draw_scene(job, "similar", 0)[1][0].pos
+    assert np.linalg.norm(c - truth) > 1e-4  # the centroid of the seen surface, not the pose
+    for m in ("random", "heuristic", "oracle"):
+        pose = r.views[m].cam_pose
+        axis = quat_to_matrix(pose[3:])[:, 2]
+        off = c - pose[:3]
+        assert np.linalg.norm(off - axis * (off @ axis)) < 1e-9, m  # c on the optical axis
+
+
+def test_estimated_centre_without_points_is_on_the_optical_axis(setup):
+    p, _ = setup()
+    view = ev.View(
+        cam_pose=np.array([0.1, -0.4, 0.6, 1.0, 0.0, 0.0, 0.0]),
+        depth=np.zeros((2, 2), np.float32),
+        mask=np.zeros((2, 2), bool),
+        obj_points=np.zeros((0, 3), np.float32),
+        scene_points=np.zeros((0, 3), np.float32),
+        table=(np.array([0.0, 0.0, 1.0]), -0.4),
+        intrinsics=(2.0, 2.0, 0.5, 0.5),
+    )
+    d = float(np.mean(p.views.distance_m))
+    np.testing.assert_allclose(ev.estimated_centre(view, p), [0.1, -0.4, 0.6 + d])
+    pts = np.array([[0.0, 0.0, 0.5], [0.02, 0.0, 0.5]], np.float32)
+    view = dataclasses.replace(view, obj_points=pts)
+    np.testing.assert_allclose(ev.estimated_centre(view, p), [0.11, -0.4, 1.1], atol=1e-7)
 
 
 def test_clamp_and_heuristic_stay_admissible(setup):

@@ -9,13 +9,13 @@ offsets).  Every method then picks one view:
 * ``initial``    the initial camera itself;
 * ``optimized``  MVPNet on the initial observation -> ΔT -> target pose (Eq. 2 inverted); a
                  position outside the admissible region is moved to the nearest admissible one
-                 (and counted as a clamp), the camera then re-aimed at the object's observed
-                 centroid (the initial cloud's, in the world);
-* ``optimized_aimed`` the same predicted (clamped) position, the camera looking at the initial
-                 cloud's centroid with no roll instead of the predicted Δq: the labels' q_target
+                 (and counted as a clamp), the camera then re-aimed at the estimated centre
+                 (below);
+* ``optimized_aimed`` the same predicted (clamped) position, the camera looking at the estimated
+                 centre with no roll instead of the predicted Δq: the labels' q_target
                  is such a look-at, so the position carries the decision and a rotation error
                  cannot push the target toward the image edge;
-* ``random``     a random admissible view, looking at the observed centroid;
+* ``random``     a random admissible view, looking at the estimated centre;
 * ``heuristic``  frontal (azimuth 0), mid distance, the highest elevation whose sight line clears
                  the compartment (FINDINGS.md: a strong rule in this scene);
 * ``oracle``     ``evaluate.oracle_views`` random admissible views, rendered and scored with the
@@ -23,9 +23,10 @@ offsets).  Every method then picks one view:
                  time includes the renders and scoring).
 
 No method is given the object's true pose: the admissible region of every relook (MVPNet's clamp,
-the random, heuristic and oracle draws) is built around, and the baselines look at, the initial
-cloud's centroid in the world (:func:`estimated_centre`); the true pose only sets up the scene,
-draws the initial camera and scores outcomes.
+the random, heuristic and oracle draws) is built around, and every relook looks at, the object's
+centre as estimated from the initial cloud (:func:`estimated_centre`, the antipodal detector's
+centre-of-mass estimate); the true pose only sets up the scene, draws the initial camera and
+scores outcomes.
 
 At each view and for each detector in ``evaluate.detectors`` (the same views for all): observe
 (depth + segmentation -> target mask -> object cloud, scene cloud near the object, table plane;
@@ -478,23 +479,21 @@ def predict_view(
     pos, clamped = clamp_to_region(target[:3], centre, params.views, layout, rng)
     if clamped:
         # the predicted orientation belongs to another position: re-aim at the object as the
-        # robot sees it (the initial cloud's centroid in the world), not at its true centre
-        target = aimed_pose(pos, observed_centroid(view))
+        # robot knows it (``centre``: the estimate from the view), not at its true centre
+        target = aimed_pose(pos, centre)
     return target, clamped, True
 
 
-def observed_centroid(view: View) -> np.ndarray:
-    """World position of the centroid of the view's object cloud."""
-    R = quat_to_matrix(view.cam_pose[3:])
-    return view.cam_pose[:3] + R @ np.asarray(view.obj_points, dtype=np.float64).mean(axis=0)
-
-
 def estimated_centre(view: View, params: Params) -> np.ndarray:
-    """The object's position as the robot knows it from ``view``: the observed centroid, or,
-    with nothing seen, the point at the mean view distance on the optical axis."""
-    if len(view.obj_points):
-        return observed_centroid(view)
+    """The object's position (world) as the robot knows it from ``view``: the antipodal
+    detector's centre-of-mass estimate (:func:`pipeline.grasps.antipodal.centre_of_mass_estimate`:
+    the seen cloud's centroid moved back along the ray; 0.5 cm of error instead of the raw
+    centroid's 1.4), or, with nothing seen, the point at the mean view distance on the axis."""
+    from pipeline.grasps.antipodal import centre_of_mass_estimate
+
     R = quat_to_matrix(view.cam_pose[3:])
+    if len(view.obj_points):
+        return view.cam_pose[:3] + R @ centre_of_mass_estimate(view.obj_points)
     return view.cam_pose[:3] + R[:, 2] * float(np.mean(params.views.distance_m))
 
 
@@ -600,8 +599,8 @@ def run_trial(
 
         net = _loaded_model(job.checkpoint, params)  # once per process, not decision time
         t = time.perf_counter()
-        # what the robot knows of the object's position: the initial cloud's centroid; no method
-        # is given the true pose (it only sets up the scene and scores the outcome)
+        # what the robot knows of the object's position: the estimate from the initial cloud; no
+        # method is given the true pose (it only sets up the scene and scores the outcome)
         seen_c = estimated_centre(v0, params)
         opt_pose, clamped, predicted = predict_view(net, v0, seen_c, params, lay, sub("optimized"))
         dt_opt = time.perf_counter() - t
@@ -609,7 +608,7 @@ def run_trial(
 
         # the same predicted position, looking at the object as observed (labels are look-ats)
         t = time.perf_counter()
-        aim_pose = aimed_pose(opt_pose[:3], observed_centroid(v0)) if predicted else opt_pose
+        aim_pose = aimed_pose(opt_pose[:3], seen_c) if predicted else opt_pose
         views["optimized_aimed"] = evaluate_view(
             "optimized_aimed", aim_pose, dt_opt + time.perf_counter() - t, 5
         )
@@ -937,7 +936,7 @@ def evaluate(
 LABELS = {
     "initial": "Initial",
     "optimized": "**Optimized (MVPNet)**",
-    "optimized_aimed": "**Optimized, aimed (MVPNet Δt, look-at the observed centroid)**",
+    "optimized_aimed": "**Optimized, aimed (MVPNet Δt, look-at the estimated centre)**",
     "random": "Random relook",
     "heuristic": "Heuristic (frontal, high)",
     "oracle": "Oracle (quality search)",

@@ -133,9 +133,9 @@ def test_same_seed_same_trials_in_any_order(setup):
     assert not np.allclose(poses("similar", 0), alone)
 
 
-def test_relooks_use_the_observed_centroid_not_the_true_pose(setup, monkeypatch):
-    """Random, heuristic and oracle cameras look at the initial cloud's centroid (what the robot
-    sees), which is also the centre of MVPNet's admissible region."""
+def test_relooks_use_the_estimated_centre_not_the_true_pose(setup, monkeypatch):
+    """Random, heuristic and oracle cameras look at the centre estimated from the initial cloud
+    (what the robot sees), which is also the centre of MVPNet's admissible region."""
     p, ck = setup(evaluate__oracle_views=2)
     job = ev.prepare_job(p, ck, {})
     seen = []
@@ -152,7 +152,7 @@ def test_relooks_use_the_observed_centroid_not_the_true_pose(setup, monkeypatch)
     cam0, c = seen[0]
     np.testing.assert_array_equal(cam0, r.views["initial"].cam_pose)
     truth = ev.draw_scene(job, "similar", 0)[1][0].pos
-    assert np.linalg.norm(c - truth) > 1e-4  # the centroid of the seen surface, not the pose
+    assert np.linalg.norm(c - truth) > 1e-4  # estimated from the seen surface, not the pose
     for m in ("random", "heuristic", "oracle"):
         pose = r.views[m].cam_pose
         axis = quat_to_matrix(pose[3:])[:, 2]
@@ -173,9 +173,11 @@ def test_estimated_centre_without_points_is_on_the_optical_axis(setup):
     )
     d = float(np.mean(p.views.distance_m))
     np.testing.assert_allclose(ev.estimated_centre(view, p), [0.1, -0.4, 0.6 + d])
-    pts = np.array([[0.0, 0.0, 0.5], [0.02, 0.0, 0.5]], np.float32)
+    # two points 2 cm apart across the ray: centroid at 0.5 m, lateral std 1 cm / sqrt(2)
+    # over the two eigen-directions (1 cm and 0) -> moved back 0.93 x 0.5 cm along the ray
+    pts = np.array([[-0.01, 0.0, 0.5], [0.01, 0.0, 0.5]], np.float32)
     view = dataclasses.replace(view, obj_points=pts)
-    np.testing.assert_allclose(ev.estimated_centre(view, p), [0.11, -0.4, 1.1], atol=1e-7)
+    np.testing.assert_allclose(ev.estimated_centre(view, p), [0.1, -0.4, 1.1 + 0.93 * 0.005])
 
 
 def test_clamp_and_heuristic_stay_admissible(setup):

@@ -6,9 +6,12 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export MUJOCO_GL := egl
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup repro paper ablations test test-fast lint bench
+.PHONY: setup repro paper ablations test test-fast lint bench lock upgrade-check
 
-$(STAMP): pyproject.toml scripts/setup.sh
+LOCK := requirements.lock
+
+# set-up reruns whenever the lock (or the recipe) changes, so a stale .venv is never kept
+$(STAMP): $(LOCK) pyproject.toml scripts/setup.sh
 	./scripts/setup.sh
 
 setup: $(STAMP)
@@ -37,3 +40,20 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do python $$b | tail -n 1; done
+
+# The lock: exact versions and hashes of every transitive dependency for this kind of machine
+# (Linux x86_64 with glibc 2.36 as on Debian 12, CPython 3.11; torch's CPU build from the machine's wheel folder).  Only this
+# target changes it: existing pins are kept where pyproject.toml still allows them; UPGRADE=1
+# takes the newest versions within pyproject's ranges.
+FIND_LINKS ?= /opt/wheels
+LOCK_ARGS = pyproject.toml scripts/lock-build.in --extra dev --generate-hashes \
+	--python-version 3.11 --python-platform x86_64-manylinux_2_36 \
+	--find-links $(FIND_LINKS) --no-emit-find-links --custom-compile-command 'make lock'
+
+lock: $(STAMP)
+	uv pip compile $(LOCK_ARGS) $(if $(UPGRADE),--upgrade) -o $(LOCK)
+
+# Meet the next release before users do: the newest versions within pyproject's ranges, in a
+# scratch venv, with `make test-fast`'s tests; prints what would change against the lock.
+upgrade-check: $(STAMP)
+	python scripts/upgrade_check.py --find-links $(FIND_LINKS)

@@ -1,15 +1,21 @@
-# The six stages of mvp.  Each lists only the code it runs and the params it reads
-# (compute.* is deliberately absent: it cannot change a byte of any output).
+# The six stages of mvp.  Each lists exactly the code it imports (tests/test_dvc_deps.py walks each
+# stage command's import graph and compares) and the params it reads (compute.* is deliberately
+# absent: it cannot change a byte of any output).
 stages:
   render:
     cmd: mvp render --out data/views --params params.yaml
     deps:
-      - pipeline/render.py
+      - stages/render.py
+      - stages/_common.py
       - pipeline/clouds.py
-      - pipeline/views.py
-      - pipeline/geometry.py
-      - pipeline/sim
       - pipeline/config.py
+      - pipeline/errors.py
+      - pipeline/geometry.py
+      - pipeline/io.py
+      - pipeline/parallel.py
+      - pipeline/render.py
+      - pipeline/sim
+      - pipeline/views.py
       - ${objects.mesh_dir}
     params:
       - seed
@@ -25,14 +31,21 @@ stages:
     cmd: mvp score --views data/views --scores data/scores --params params.yaml
     deps:
       - data/views
-      - pipeline/scoring.py
-      - pipeline/quality
-      - pipeline/geometry.py
+      - stages/score.py
+      - stages/_common.py
       - pipeline/config.py
+      - pipeline/dataset/schema.py
+      - pipeline/errors.py
+      - pipeline/geometry.py
       - pipeline/grasps/antipodal.py
       - pipeline/grasps/collision.py
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
+      - pipeline/io.py
+      - pipeline/parallel.py
+      - pipeline/quality
+      - pipeline/scoring.py
+      - pipeline/sim/catalog.py
       - ${objects.mesh_dir}
     params:
       - seed
@@ -46,8 +59,21 @@ stages:
     deps:
       - data/views
       - data/scores
-      - pipeline/optimum.py
+      - stages/optimum.py
+      - stages/_common.py
       - pipeline/config.py
+      - pipeline/dataset/schema.py
+      - pipeline/errors.py
+      - pipeline/geometry.py
+      - pipeline/grasps/antipodal.py
+      - pipeline/grasps/collision.py
+      - pipeline/grasps/gripper.py
+      - pipeline/grasps/types.py
+      - pipeline/io.py
+      - pipeline/optimum.py
+      - pipeline/parallel.py
+      - pipeline/quality
+      - pipeline/scoring.py
     params:
       - optimum
     outs:
@@ -58,14 +84,20 @@ stages:
     cmd: mvp samples --optima data/optima.json --out data/samples.zarr --summary metrics/samples.json --params params.yaml
     deps:
       - data/optima.json
-      - pipeline/dataset/samples.py
-      - pipeline/dataset/preprocess.py
-      - pipeline/render.py
+      - stages/samples.py
+      - stages/_common.py
       - pipeline/clouds.py
-      - pipeline/views.py
-      - pipeline/geometry.py
       - pipeline/config.py
+      - pipeline/dataset/preprocess.py
+      - pipeline/dataset/samples.py
+      - pipeline/dataset/schema.py
+      - pipeline/errors.py
+      - pipeline/geometry.py
+      - pipeline/io.py
+      - pipeline/parallel.py
+      - pipeline/render.py
       - pipeline/sim
+      - pipeline/views.py
       - ${objects.mesh_dir}
     params:
       - seed
@@ -84,13 +116,18 @@ stages:
     cmd: mvp train --samples data/samples.zarr --model-out models/mvpnet.pt --metrics metrics/train.json --live-dir dvclive/train --params params.yaml
     deps:
       - data/samples.zarr
-      - pipeline/model
-      - pipeline/training.py
+      - stages/train.py
+      - stages/_common.py
+      - pipeline/config.py
       - pipeline/dataset/loader.py
       - pipeline/dataset/preprocess.py
-      - pipeline/inference.py
+      - pipeline/dataset/schema.py
+      - pipeline/errors.py
       - pipeline/geometry.py
-      - pipeline/config.py
+      - pipeline/inference.py
+      - pipeline/io.py
+      - pipeline/model
+      - pipeline/training.py
     params:
       - seed
       - model
@@ -110,20 +147,29 @@ stages:
     deps:
       - models/mvpnet.pt
       - data/optima.json
-      - pipeline/evaluation.py
-      - pipeline/metrics.py
-      - pipeline/grasps
-      - pipeline/quality
-      - pipeline/inference.py
-      - pipeline/model
-      - pipeline/dataset/samples.py
-      - pipeline/dataset/preprocess.py
-      - pipeline/render.py
+      - stages/evaluate.py
+      - stages/_common.py
       - pipeline/clouds.py
-      - pipeline/views.py
-      - pipeline/geometry.py
       - pipeline/config.py
+      - pipeline/dataset/preprocess.py
+      - pipeline/dataset/samples.py
+      - pipeline/dataset/schema.py
+      - pipeline/errors.py
+      - pipeline/evaluation.py
+      - pipeline/geometry.py
+      - pipeline/grasps
+      - pipeline/inference.py
+      - pipeline/io.py
+      - pipeline/metrics.py
+      - pipeline/model/mvpnet.py
+      - pipeline/model/pointnet2.py
+      - pipeline/model/pointnext.py
+      - pipeline/model/resnet.py
+      - pipeline/parallel.py
+      - pipeline/quality
+      - pipeline/render.py
       - pipeline/sim
+      - pipeline/views.py
       - ${objects.mesh_dir}
     params:
       - seed

@@ -1,4 +1,4 @@
-"""Viewpoint signal of the scores (issue 3): ``python benchmarks/viewpoint_signal.py [views] [scores]``.
+"""Viewpoint signal of the scores (issue 3): ``python benchmarks/viewpoint_signal.py [--views V] [--scores S]``.
 
 Per object: best / median view score (target: median over objects >= 1.5) and the share of the
 ``optimum.top_m`` best views that fall in the largest DBSCAN cluster.  Last line: JSON.
@@ -6,6 +6,7 @@ Per object: best / median view score (target: median over objects >= 1.5) and th
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -52,4 +53,8 @@ def main(views_dir: str = "data/views", scores_dir: str = "data/scores") -> dict
 
 
 if __name__ == "__main__":
-    print(json.dumps(main(*sys.argv[1:3])))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--views", default="data/views", help="views store from `mvp render`")
+    ap.add_argument("--scores", default="data/scores", help="scores store from `mvp score`")
+    a = ap.parse_args()
+    print(json.dumps(main(a.views, a.scores)))

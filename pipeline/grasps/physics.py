@@ -59,9 +59,13 @@ FINGER_FRICTION: Final = (1.0, 0.01, 0.0001)  # sliding, torsional, rolling (FIN
 FINGER_CONDIM: Final = 4  # sliding + torsional friction; MuJoCo uses the max condim of a pair
 # Stiff hand contacts: MuJoCo's default (0.02 s) let a 20 N pad sink ~1.5 cm into a 0.1 kg mesh
 # hull, where the convex collider flipped the normal and the box slipped out (9 of 30 front
-# grasps in benchmarks/evaluate.py; 0 of 30 at 0.005 s).  solmix >> 1 makes the hand's solref win.
+# grasps in benchmarks/evaluate.py; 0 of 30 at 0.005 s).  The hand's geoms outrank every scene
+# geom (``priority``), so a hand contact takes the hand's solref, solimp, friction and condim
+# whole.  MuJoCo 4.1 removed ``solmix``, which did the same by weighting the mix 1e6 : 1 (the
+# friction and condim of a pair were the max of both, which for every scene geom here is the
+# hand's: objects and walls use friction <= 1 and condim <= 4).
 HAND_SOLREF: Final = (0.005, 1.0)  # s, damping ratio (>= 2 x timestep)
-HAND_SOLMIX: Final = 1e6
+HAND_PRIORITY: Final = 1  # scene geoms keep MuJoCo's default 0
 LIMIT_SOLREF: Final = (0.004, 1.0)  # s: 2 x timestep, the stiffest stable setting
 WELD_SOLREF: Final = (0.01, 1.0)  # s, damping ratio: hand tracks the mocap within ~10 ms
 
@@ -119,7 +123,7 @@ def _box_geom(body: mujoco.MjsBody, name: str, box: gripper.Box, rgba: tuple) ->
     g.condim = FINGER_CONDIM
     g.friction = np.array(FINGER_FRICTION)
     g.solref = np.array(HAND_SOLREF)
-    g.solmix = HAND_SOLMIX
+    g.priority = HAND_PRIORITY
     g.mass = 0.0  # inertia from the body's explicit mass below
 
 

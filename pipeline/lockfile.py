@@ -1,0 +1,86 @@
+"""The environment lock (``requirements.lock``) against what is installed.
+
+``requirements.lock`` pins every transitive dependency with its hashes (``make lock`` writes it,
+``scripts/setup.sh`` installs exactly it).  This module reads the pins and compares them with the
+installed distributions (``importlib.metadata``), so a version that drifted from the lock fails
+a fast test instead of surprising a user, and ``make upgrade-check`` can say what a newer
+resolution would change.  Standard library only: set-up runs it before anything else is
+installed.  Usage: ``python -m pipeline.lockfile check|extras [requirements.lock]``.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+PIN = re.compile(r"(?m)^([A-Za-z0-9][A-Za-z0-9_.\-]*)==([^\s\\;]+)")
+PROJECT = "mvp"  # the project itself is installed editable, not from the lock
+
+
+def normalise(name: str) -> str:
+    """PEP 503 name: ``Open3D_cpu`` -> ``open3d-cpu``."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def read_pins(text: str) -> dict[str, str]:
+    """``name==version`` lines of a pip requirements lock -> {normalised name: version}."""
+    pins = {normalise(n): v for n, v in PIN.findall(text)}
+    if not pins:
+        raise ValueError("no `name==version` pins found: is this a requirements lock?")
+    return pins
+
+
+def installed() -> dict[str, str]:
+    """{normalised name: version} of every distribution importlib.metadata sees."""
+    return {normalise(d.metadata["Name"]): d.version for d in metadata.distributions()}
+
+
+@dataclass(frozen=True)
+class Drift:
+    """How an environment differs from a lock."""
+
+    changed: dict[str, tuple[str, str]]  # name -> (locked, installed)
+    missing: list[str]  # locked, not installed
+    extra: list[str]  # installed, not locked (the project itself excepted)
+
+    def __bool__(self) -> bool:
+        return bool(self.changed or self.missing or self.extra)
+
+    def describe(self) -> str:
+        lines = [f"  {n}: lock {a}, installed {b}" for n, (a, b) in sorted(self.changed.items())]
+        lines += [f"  {n}: in the lock, not installed" for n in self.missing]
+        lines += [f"  {n}: installed, not in the lock" for n in self.extra]
+        return "\n".join(lines)
+
+
+def drift(pins: dict[str, str], have: dict[str, str]) -> Drift:
+    """Compare locked pins with installed versions (both keyed by normalised name)."""
+    changed = {n: (v, have[n]) for n, v in pins.items() if n in have and have[n] != v}
+    missing = sorted(n for n in pins if n not in have)
+    extra = sorted(n for n in have if n not in pins and n != PROJECT)
+    return Drift(changed, missing, extra)
+
+
+def main(argv: list[str]) -> int:
+    cmd = argv[0] if argv else "check"
+    lock = Path(argv[1] if len(argv) > 1 else "requirements.lock")
+    pins = read_pins(lock.read_text())
+    d = drift(pins, installed())
+    if cmd == "extras":  # names to uninstall so the venv is exactly the lock
+        print(" ".join(d.extra))
+        return 0
+    if cmd != "check":
+        print(f"usage: python -m pipeline.lockfile check|extras [LOCK] (got {cmd!r})")
+        return 2
+    if d:
+        print(f"this environment differs from {lock}:\n{d.describe()}\nrun `make setup`")
+        return 1
+    print(f"environment matches {lock} ({len(pins)} pins)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -5,6 +5,7 @@ stages:
     cmd: mvp render --out data/views --params params.yaml
     deps:
       - pipeline/render.py
+      - pipeline/rng.py
       - pipeline/clouds.py
       - pipeline/views.py
       - pipeline/geometry.py
@@ -26,6 +27,7 @@ stages:
     deps:
       - data/views
       - pipeline/scoring.py
+      - pipeline/rng.py
       - pipeline/quality
       - pipeline/geometry.py
       - pipeline/config.py
@@ -47,6 +49,7 @@ stages:
       - data/views
       - data/scores
       - pipeline/optimum.py
+      - pipeline/rng.py
       - pipeline/config.py
     params:
       - optimum
@@ -61,6 +64,7 @@ stages:
       - pipeline/dataset/samples.py
       - pipeline/dataset/preprocess.py
       - pipeline/render.py
+      - pipeline/rng.py
       - pipeline/clouds.py
       - pipeline/views.py
       - pipeline/geometry.py
@@ -89,6 +93,7 @@ stages:
       - pipeline/dataset/loader.py
       - pipeline/dataset/preprocess.py
       - pipeline/inference.py
+      - pipeline/sim/camera.py
       - pipeline/geometry.py
       - pipeline/config.py
     params:
@@ -119,6 +124,7 @@ stages:
       - pipeline/dataset/samples.py
       - pipeline/dataset/preprocess.py
       - pipeline/render.py
+      - pipeline/rng.py
       - pipeline/clouds.py
       - pipeline/views.py
       - pipeline/geometry.py

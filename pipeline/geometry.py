@@ -78,6 +78,21 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = WORLD_UP) -> n
     return np.stack([x, y, z], axis=-1)
 
 
+def table_plane(cam_pose: np.ndarray, table_z: float) -> tuple[np.ndarray, float]:
+    """The world plane z = ``table_z`` (metres) in the camera frame of ``cam_pose``.
+
+    cam_pose: (7,) OpenCV camera pose in the world, xyz (m) + quaternion w-x-y-z.
+    Returns (n, d): the (3,) unit normal pointing up (away from the table) and the offset d (m),
+    camera frame, so that the plane is {p : n . p + d = 0} and n . p + d > 0 above it (the form
+    the grasp detectors' ``table`` argument takes).
+    """
+    cam_pose = np.asarray(cam_pose, dtype=np.float64)
+    R = quat_to_matrix(cam_pose[3:])
+    n = R.T @ WORLD_UP
+    p = R.T @ (np.array([0.0, 0.0, float(table_z)]) - cam_pose[:3])
+    return n, float(-n @ p)
+
+
 def pose_to_vec(t: np.ndarray, R: np.ndarray) -> np.ndarray:
     """(3,), (3, 3) -> (7,) position + w-x-y-z quaternion."""
     return np.concatenate([np.asarray(t, dtype=np.float64), matrix_to_quat(R)])

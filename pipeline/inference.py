@@ -25,33 +25,12 @@ from pipeline.dataset.preprocess import (  # noqa: F401  (re-exported: one prepr
 )
 from pipeline.errors import MvpError
 from pipeline.model.mvpnet import MVPNet, MVPNetConfig, build_model
+from pipeline.sim.camera import backproject
 
 CHECKPOINT_FORMAT = 1
 
 
 # --- preprocessing ---------------------------------------------------------------------------
-
-
-def backproject(depth: np.ndarray, mask: np.ndarray, intrinsics: tuple[float, float, float, float]):
-    """Masked depth pixels -> (N, 3) float32 points, camera frame (OpenCV), metres.
-
-    depth: (H, W) metric z-depth; mask: (H, W) bool; intrinsics: (fx, fy, cx, cy) pixels.
-    Pixels with non-finite or non-positive depth are skipped.
-    """
-    depth = np.asarray(depth, dtype=np.float64)
-    mask = np.asarray(mask, dtype=bool)
-    if depth.shape != mask.shape:
-        raise MvpError(
-            f"depth {depth.shape} and mask {mask.shape} differ in size; give both at the "
-            "camera's resolution"
-        )
-    fx, fy, cx, cy = (float(v) for v in intrinsics)
-    if fx <= 0 or fy <= 0:
-        raise MvpError(f"intrinsics: fx={fx}, fy={fy} must be positive focal lengths in pixels")
-    valid = mask & np.isfinite(depth) & (depth > 0)
-    v, u = np.nonzero(valid)
-    z = depth[v, u]
-    return np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=-1).astype(np.float32)
 
 
 def preprocess(
@@ -77,7 +56,7 @@ def preprocess(
             raise MvpError(
                 "mask: empty (no target pixel); check the segmentation of the target object"
             )
-        points = backproject(depth, m, intrinsics)
+        points = backproject(depth, intrinsics, m)
     rng = rng if rng is not None else np.random.default_rng(0)
     return preprocess_observation(m, points, n_points, mask_size, rng, 0.0)
 

@@ -9,7 +9,6 @@ frame.  Objects are independent dask tasks; the parent writes the Zarr store ato
 
 from __future__ import annotations
 
-import hashlib
 import os
 import threading
 from dataclasses import dataclass
@@ -22,21 +21,14 @@ from pipeline.clouds import CloudSplitter, decode_frame
 from pipeline.config import CameraConfig, ComputeConfig, Params, RenderConfig, SceneConfig
 from pipeline.errors import MvpError
 from pipeline.geometry import voxelise
+
+# item_rng is also imported from here by pipeline/evaluation.py and two of its benchmarks: kept
+# until evaluation adopts pipeline.rng (its one home)
+from pipeline.rng import Stream, item_rng
 from pipeline.sim.camera import Intrinsics
 from pipeline.sim.catalog import CatalogObject
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-def stable_int(*parts: Any) -> int:
-    """A stable 63-bit integer from strings/ints: keys for np.random.default_rng."""
-    h = hashlib.sha256("/".join(str(p) for p in parts).encode()).digest()
-    return int.from_bytes(h[:8], "little") >> 1
-
-
-def item_rng(seed: int, stage: str, *item: Any) -> np.random.Generator:
-    """Generator keyed by (seed, stage, item): independent of workers and scheduling order."""
-    return np.random.default_rng([seed, stable_int(stage, *item)])
 
 
 @dataclass
@@ -357,7 +349,7 @@ def render_object(obj: CatalogObject, params: Params) -> dict[str, Any]:
     cfg = params.render
     pose = canonical_pose(obj, params.scene, params.camera)
     lay = Layout.from_config(params.scene)
-    rng = item_rng(params.seed, "render", obj.object_id)
+    rng = item_rng(params.seed, Stream.RENDER, obj.object_id)
     positions = sample_positions(cfg.n_views, pose[:3], params.views, lay, rng)
     poses = camera_poses(positions, pose[:3])
     model = build_spec(params.scene, params.camera, [Placement(obj, pose[:3], pose[3:])]).compile()

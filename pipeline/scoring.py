@@ -9,14 +9,13 @@ with one subgroup per object id holding
 ==============  ============  ===========================================================
 
 Root attributes: ``object_ids``, ``quality``, ``repeats``, ``top_k``, ``seed``.  Each view draws
-from ``default_rng([seed, stable_int("score"), stable_int(object_id), k])``, so the bytes do not
+from ``pipeline.rng.view_rng(seed, object_id, k)``, so the bytes do not
 depend on the worker count or the scheduling order; no timestamps are stored.
 """
 
 from __future__ import annotations
 
 import functools
-import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -29,18 +28,9 @@ from pipeline.errors import MvpError
 from pipeline.io import atomic_dir
 from pipeline.parallel import map_items
 from pipeline.quality import ViewObservation, check_scores, get_quality
+from pipeline.rng import view_rng
 
 SCORE_ARRAYS = ("raw", "aggregate")
-
-
-def stable_int(text: str) -> int:
-    """A process-independent 32-bit integer for a string (Python's hash() is salted)."""
-    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
-
-
-def view_rng(seed: int, object_id: str, k: int) -> np.random.Generator:
-    """The generator of view k of an object: keyed by (seed, "score", object id, k)."""
-    return np.random.default_rng([seed, stable_int("score"), stable_int(object_id), k])
 
 
 def open_views(views_dir: Path | str) -> zarr.Group:

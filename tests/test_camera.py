@@ -139,3 +139,46 @@ def test_batched_split_matches_full_resolution():
         # float32 vs float64 back-projection may move a boundary point to the next cell
         assert len(set(got) - ref) <= 0.01 * len(got), (len(set(got) - ref), len(got))
         assert len(set(got) & ref) >= 0.8 * len(ref), (len(got), len(ref))
+
+
+def test_backproject_one_definition_for_every_caller():
+    """Intrinsics or an (fx, fy, cx, cy) tuple give the same points; bad pixels are skipped;
+    dtype is the caller's (float32 clouds, float64 for the TSDF) from the same float64 maths."""
+    from pipeline.errors import MvpError
+
+    K = Intrinsics.from_config(CameraConfig(width=64, height=48, fovy_deg=42.0))
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.2, 1.5, (48, 64)).astype(np.float32)
+    depth[0, 0], depth[0, 1], depth[1, 0] = 0.0, np.inf, np.nan
+    mask = rng.random((48, 64)) < 0.5
+    mask[:2, :2] = True
+    p32 = backproject(depth, K, mask)
+    p64 = backproject(depth, (K.fx, K.fy, K.cx, K.cy), mask, dtype=np.float64)
+    assert p32.dtype == np.float32 and p64.dtype == np.float64
+    assert len(p32) == (mask & (depth > 0) & np.isfinite(depth)).sum()
+    assert np.array_equal(p32, p64.astype(np.float32))
+    v, u = np.nonzero(mask & (depth > 0) & np.isfinite(depth))  # row-major pixel order
+    z = depth[v, u].astype(np.float64)
+    assert np.array_equal(p64, np.stack([(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z], -1))
+    uv, _ = project(p64, K)
+    np.testing.assert_allclose(uv, np.stack([u, v], -1), atol=1e-9)
+    assert len(backproject(depth, K)) == depth.size - 3  # no mask: every valid pixel
+    with pytest.raises(MvpError, match="differ in size"):
+        backproject(depth, K, mask[:10])
+    with pytest.raises(MvpError, match="positive focal"):
+        backproject(depth, (0.0, 1.0, 2.0, 3.0), mask)
+
+
+def test_table_plane_in_camera_frame():
+    """geometry.table_plane: world points on z = table_z satisfy n.p + d = 0 in the camera frame,
+    points above it are on the normal's side, and n is world up seen from the camera."""
+    from pipeline.geometry import quat_to_matrix, table_plane
+
+    cam = _pose([0.3, -0.4, 0.5], [0.0, 0.0, 0.1])
+    n, d = table_plane(cam, 0.1)
+    R = quat_to_matrix(cam[3:])
+    to_cam = lambda w: (np.asarray(w) - cam[:3]) @ R  # noqa: E731  (R.T @ (w - t), row-wise)
+    on = to_cam([[0.0, 0.0, 0.1], [0.2, -0.1, 0.1], [-0.3, 0.5, 0.1]])
+    np.testing.assert_allclose(on @ n + d, 0.0, atol=1e-12)
+    assert to_cam([0.0, 0.0, 0.2]) @ n + d == pytest.approx(0.1)
+    np.testing.assert_allclose(R @ n, [0.0, 0.0, 1.0], atol=1e-12)

@@ -14,7 +14,6 @@ from typer.testing import CliRunner
 from pipeline.config import ModelConfig, TrainConfig
 from pipeline.errors import MvpError
 from pipeline.inference import (
-    backproject,
     checkpoint_payload,
     load_model,
     params_hash,
@@ -25,6 +24,7 @@ from pipeline.inference import (
     target_pose,
 )
 from pipeline.model.mvpnet import build_model
+from pipeline.sim.camera import backproject
 from stages.cli import app
 
 CFG = ModelConfig(width=16, layers=1, heads=2, centroids=4, mask_base_width=4)
@@ -120,7 +120,7 @@ def test_resize_mask_letterboxes_and_keeps_tiny_objects():
 def test_preprocess_observation_samples_pads_and_is_seeded():
     rng = np.random.default_rng
     depth, mask = _frame()
-    pts = backproject(depth, mask, (60, 60, 32, 24))
+    pts = backproject(depth, (60, 60, 32, 24), mask)
     assert len(pts) == mask.sum() and np.allclose(pts[:, 2], depth[mask])
     m1, p1 = preprocess_observation(mask, pts, 64, 32, rng(1), 0.2)
     m2, p2 = preprocess_observation(mask, pts, 64, 32, rng(1), 0.2)

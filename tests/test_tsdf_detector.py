@@ -151,9 +151,9 @@ def test_fused_voxels_sit_on_the_observed_surface():
     depth = np.full((H, W), 0.5, np.float32)  # a wall 0.5 m ahead, seen through a square mask
     mask = np.zeros((H, W), bool)
     mask[40:80, 60:100] = True
-    from pipeline.grasps.tsdf_detector import backproject
+    from pipeline.sim.camera import backproject
 
-    pts = backproject(depth, mask, intrinsics())
+    pts = backproject(depth, intrinsics(), mask, dtype=np.float64)
     tsdf, wgt, origin, vox = fuse_tsdf(depth, mask, intrinsics(), pts, 0.004, 0.012)
     occ = occupied_voxels(tsdf, wgt, origin, vox, 0.012)
     assert len(occ) > 0

@@ -13,6 +13,10 @@ from PIL import Image
 
 from pipeline.errors import MvpError
 
+#: fewer target pixels (or back-projected points) than this and a view shows nothing to learn
+#: from or act on: the samples stage rejects the draw, the evaluation gives up on the view
+MIN_MASK_PIXELS = 10
+
 
 def resize_mask(mask: np.ndarray, size: int) -> np.ndarray:
     """(H, W) bool -> (size, size) uint8 in {0, 1}.

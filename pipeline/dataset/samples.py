@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.config import ComputeConfig, Params
+from pipeline.dataset.preprocess import MIN_MASK_PIXELS
 from pipeline.errors import MvpError
 from pipeline.geometry import (
     best_position,
@@ -37,9 +38,8 @@ from pipeline.geometry import (
     target_orientation,
     yaw_quat,
 )
-from pipeline.render import item_rng
+from pipeline.rng import Stream, item_rng
 
-MIN_MASK_PIXELS = 10
 PARK_Z = -5.0
 
 
@@ -179,7 +179,7 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
     rejected: Counter = Counter()
     n_obj = len(pool.objects)
     for attempt in range(cfg.max_draws):
-        rng = item_rng(params.seed, "samples", index, attempt)
+        rng = item_rng(params.seed, Stream.SAMPLES, index, attempt)
         j = int(rng.integers(n_obj))
         s_i = int(rng.integers(len(pool.levels)))
         obj = pool.objects[j]
@@ -202,7 +202,7 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         pool.place(bodies)
         # lighting and colours from their own stream: switching samples.rgb on leaves every
         # other array byte-identical
-        pool.appearance(cfg, item_rng(params.seed, "samples-appearance", index, attempt))
+        pool.appearance(cfg, item_rng(params.seed, Stream.SAMPLES_APPEARANCE, index, attempt))
         cam_pos = sample_positions(1, pose[:3], params.views, lay, rng)
         cam = camera_poses(cam_pos, pose[:3])[0]
         cam[3:] = perturb_orientation(cam[3:], cfg.rot_offset_deg, rng)
@@ -239,7 +239,7 @@ def split_indices(params: Params) -> dict[str, np.ndarray]:
     """Global sample indices of each split (9:1 by sample by default), sorted."""
     n = params.samples.count
     n_test = int(round(n * params.samples.test_fraction))
-    perm = item_rng(params.seed, "samples", "split").permutation(n)
+    perm = item_rng(params.seed, Stream.SAMPLES, Stream.SPLIT).permutation(n)
     return {"train": np.sort(perm[n_test:]), "test": np.sort(perm[:n_test])}
 
 

@@ -32,6 +32,7 @@ import open3d as o3d
 from pipeline.errors import MvpError
 from pipeline.grasps import gripper
 from pipeline.grasps.types import Grasps
+from pipeline.sim.camera import backproject
 
 CLEARANCE_M = 0.005  # free gap between each pad and the occupied span, per side
 TABLE_CLEARANCE_M = 0.002  # hand boxes must stay this far above the table plane
@@ -46,16 +47,6 @@ N_APPROACH = 12  # approach directions per closing axis
 LATERAL_OFFSETS_M = (0.0, 0.012, -0.012)
 N_THETA = 6  # closing axes in the plane of the two minor axes
 DEPTH_FRACTIONS = (1.0, 0.5)
-
-
-def backproject(
-    depth: np.ndarray, mask: np.ndarray, intrinsics: tuple[float, float, float, float]
-) -> np.ndarray:
-    """Masked depth (H, W) metres -> (N, 3) points, OpenCV camera frame, metres."""
-    fx, fy, cx, cy = intrinsics
-    v, u = np.nonzero(mask & (depth > 0) & np.isfinite(depth))
-    z = depth[v, u].astype(np.float64)
-    return np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
 
 
 def _check_inputs(depth, mask, intrinsics, scene_points, table, voxel_m) -> None:
@@ -249,7 +240,7 @@ def detect_tsdf(
     if scene_points.size == 0:
         scene_points = scene_points.reshape(0, 3)
     _check_inputs(depth, mask, intrinsics, scene_points, table, voxel_m)
-    pts = backproject(depth, mask, intrinsics)
+    pts = backproject(depth, intrinsics, mask, dtype=np.float64)
     if len(pts) < MIN_POINTS:
         return Grasps.empty()
 

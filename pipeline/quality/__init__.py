@@ -29,7 +29,7 @@ import numpy as np
 
 from pipeline.config import ScoringConfig
 from pipeline.errors import MvpError
-from pipeline.geometry import quat_to_matrix
+from pipeline.geometry import quat_to_matrix, table_plane
 
 QualityFn = Callable[["ViewObservation", np.random.Generator, ScoringConfig], np.ndarray]
 
@@ -64,10 +64,7 @@ class ViewObservation:
         """The table top z = ``table_z`` (world) as n.p + d = 0 in the camera frame, n up."""
         if self.attrs.get("table_z") is None:
             return None
-        R = self.cam_rotation()
-        n = R.T @ np.array([0.0, 0.0, 1.0])
-        p = R.T @ (np.array([0.0, 0.0, float(self.attrs["table_z"])]) - self.cam_pose[:3])
-        return n, float(-n @ p)
+        return table_plane(self.cam_pose, float(self.attrs["table_z"]))
 
     def intrinsics(self) -> tuple[float, float, float, float, int, int]:
         """(fx, fy, cx, cy, width, height) from the ``intrinsics`` attribute (dict or list)."""

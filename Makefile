@@ -33,7 +33,7 @@ test-fast: $(STAMP)  ## the inner loop: everything but the dvc pipeline tests
 	pytest -q -m "not slow"
 
 lint: $(STAMP)
-	ruff check pipeline stages tests benchmarks && ruff format --check pipeline stages tests benchmarks
+	ruff check pipeline stages tests benchmarks scripts && ruff format --check pipeline stages tests benchmarks scripts
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do python $$b | tail -n 1; done

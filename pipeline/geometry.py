@@ -13,7 +13,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 WORLD_UP = np.array([0.0, 0.0, 1.0])
-CV_FROM_MJ = np.diag([1.0, -1.0, -1.0])
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -91,11 +90,6 @@ def table_plane(cam_pose: np.ndarray, table_z: float) -> tuple[np.ndarray, float
     n = R.T @ WORLD_UP
     p = R.T @ (np.array([0.0, 0.0, float(table_z)]) - cam_pose[:3])
     return n, float(-n @ p)
-
-
-def pose_to_vec(t: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """(3,), (3, 3) -> (7,) position + w-x-y-z quaternion."""
-    return np.concatenate([np.asarray(t, dtype=np.float64), matrix_to_quat(R)])
 
 
 def cv_to_mujoco_quat(q_cv: np.ndarray) -> np.ndarray:

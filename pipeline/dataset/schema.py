@@ -40,7 +40,6 @@ Root attributes: ``n_points``, ``mask_size``, ``object_ids`` (list), ``intrinsic
 """
 
 VIEW_ARRAYS = ("cam_pose", "obj_points", "obj_count", "scene_points", "scene_count")
-MASK_ARRAY = "mask"
 SAMPLE_ARRAYS = (
     "mask",
     "points",

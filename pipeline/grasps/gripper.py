@@ -33,11 +33,6 @@ class Box:
     half: tuple[float, float, float]
 
 
-def finger_pad_centre_z() -> float:
-    """z of the finger pads' centre in the grasp frame (the pads span [-d/2, d/2])."""
-    return 0.0
-
-
 def hand_boxes(width: float) -> list[Box]:
     """Collision boxes of the open hand at opening ``width``, in the grasp frame.
 

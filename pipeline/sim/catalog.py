@@ -273,8 +273,3 @@ def _build_catalog_uncached(cfg: ObjectsConfig, repo_root: str) -> list[CatalogO
             "objects.n_similar/n_novel or raise objects.max_grasp_width_m"
         )
     return out
-
-
-def mesh_files(cfg: ObjectsConfig, repo_root: Path | str = ".") -> list[Path]:
-    """The mesh files the catalog reads (DVC deps of the stages that load meshes)."""
-    return [o.mesh_path for o in build_catalog(cfg, repo_root)]

@@ -11,6 +11,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/sim
       - pipeline/config.py
+      - pipeline/model/registry.py
       - ${objects.mesh_dir}
     params:
       - seed
@@ -31,6 +32,7 @@ stages:
       - pipeline/quality
       - pipeline/geometry.py
       - pipeline/config.py
+      - pipeline/model/registry.py
       - pipeline/grasps/antipodal.py
       - pipeline/grasps/collision.py
       - pipeline/grasps/gripper.py
@@ -51,6 +53,7 @@ stages:
       - pipeline/optimum.py
       - pipeline/rng.py
       - pipeline/config.py
+      - pipeline/model/registry.py
     params:
       - optimum
     outs:
@@ -69,6 +72,7 @@ stages:
       - pipeline/views.py
       - pipeline/geometry.py
       - pipeline/config.py
+      - pipeline/model/registry.py
       - pipeline/sim
       - ${objects.mesh_dir}
     params:

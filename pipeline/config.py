@@ -7,6 +7,7 @@ fails loudly with the key's dotted name.  Stages load only the sections they rea
 
 from __future__ import annotations
 
+import typing
 from pathlib import Path
 from typing import Any, Literal
 
@@ -14,6 +15,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from pipeline.errors import MvpError
+from pipeline.model.registry import DEFAULT_POINT_ENCODERS, POINT_ENCODER_SETS
 
 
 class ConfigError(MvpError, ValueError):
@@ -25,6 +27,10 @@ class _Section(BaseModel):
 
 
 Range = tuple[float, float]
+# model.point_encoders: the sets registered in pipeline.model.registry (one place to add one)
+PointEncoderSet = Literal[tuple(POINT_ENCODER_SETS)]  # type: ignore[valid-type]
+# evaluate.detectors: pipeline.evaluation.DETECTORS (tests/test_config.py checks they agree)
+Detector = Literal["antipodal", "tsdf"]
 
 
 def _check_range(name: str, r: Range, lo: float | None = None, hi: float | None = None) -> None:
@@ -147,13 +153,15 @@ class ScoringConfig(_Section):
 
 
 class OptimumConfig(_Section):
-    top_m: int = Field(64, ge=2, description="best views clustered (paper 800)")
+    top_m: int = Field(
+        16, ge=2, description="best views clustered (paper 800 of 1500; 64 of 128 gave weak labels)"
+    )
     eps_scale: float = Field(1.5, gt=0)
     min_samples: int = Field(4, ge=1)
 
 
 class SamplesConfig(_Section):
-    count: int = Field(2000, ge=1, description="total samples (paper 17k)")
+    count: int = Field(3000, ge=1, description="total samples (paper 17k)")
     test_fraction: float = Field(0.1, ge=0, lt=1)
     shard_size: int = Field(256, ge=1, description="samples per Zarr shard")
     chunk_size: int = Field(1, ge=1, description="samples per Zarr chunk inside a shard")
@@ -187,9 +195,7 @@ class SamplesConfig(_Section):
 
 class ModelConfig(_Section):
     modalities: Literal["points_mask", "points", "mask"] = "points_mask"
-    point_encoders: Literal[
-        "pointnext_pointnet2", "pointnext", "pointnet2", "pointnet2_mlp", "pointnext_mlp"
-    ] = "pointnext_pointnet2"
+    point_encoders: PointEncoderSet = DEFAULT_POINT_ENCODERS  # pipeline.model.registry
     fusion: Literal["transformer", "mlp"] = "transformer"
     width: int = Field(128, ge=8)
     layers: int = Field(2, ge=1)
@@ -205,14 +211,26 @@ class ModelConfig(_Section):
             raise ValueError("model.width must be divisible by model.heads")
         return self
 
+    @property
+    def use_mask(self) -> bool:
+        """The mask encoder runs (``modalities`` is ``points_mask`` or ``mask``)."""
+        return "mask" in self.modalities
+
+    @property
+    def use_points(self) -> bool:
+        """The point encoders and the centroid token run."""
+        return "points" in self.modalities
+
 
 class TrainConfig(_Section):
-    epochs: int = Field(12, ge=1)
+    epochs: int = Field(8, ge=1)
     batch_size: int = Field(32, ge=1)
     lr: float = Field(5e-4, gt=0)
     backbone_lr: float | None = Field(None, description="null = train.lr (from scratch)")
     weight_decay: float = Field(1e-4, ge=0)
-    step_size: int = Field(20, ge=1)
+    step_size: int = Field(
+        2, ge=1, description="epochs per x gamma (paper: 20 of 100 epochs; 2 of the default 8)"
+    )
     gamma: float = Field(0.7, gt=0, le=1)
     lambda_rot: float = Field(1.0, ge=0)
     num_workers: int = Field(0, ge=0)
@@ -229,7 +247,18 @@ class EvaluateConfig(_Section):
     bootstrap: int = Field(2000, ge=100)
     correlation_views: int = Field(200, ge=10)
     declutter_rounds: int = Field(10, ge=0)
-    detectors: tuple[str, ...] = ("antipodal", "tsdf")
+    detectors: tuple[Detector, ...] = Field(
+        ("antipodal", "tsdf"), description="grasp detectors run on every view, in this order"
+    )
+
+    @model_validator(mode="after")
+    def _detectors(self) -> EvaluateConfig:
+        names = list(typing.get_args(Detector))
+        if not self.detectors:
+            raise ValueError(f"evaluate.detectors is empty; list at least one of {names}")
+        if len(set(self.detectors)) != len(self.detectors):
+            raise ValueError(f"evaluate.detectors={list(self.detectors)} lists a detector twice")
+        return self
 
 
 class ComputeConfig(_Section):

@@ -24,7 +24,7 @@ from pipeline.dataset.preprocess import (  # noqa: F401  (re-exported: one prepr
     sample_points,
 )
 from pipeline.errors import MvpError
-from pipeline.model.mvpnet import MVPNet, MVPNetConfig, build_model
+from pipeline.model.mvpnet import MVPNet, build_model
 from pipeline.sim.camera import backproject
 
 CHECKPOINT_FORMAT = 1
@@ -176,9 +176,7 @@ def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) 
             "`dvc repro train` or use the params that made it"
         )
     # the weights come from the checkpoint: do not re-read a backbone file at load time
-    net = build_model(
-        MVPNetConfig.from_model_config(cfg.model_copy(update={"backbone_checkpoint": None}))
-    )
+    net = build_model(cfg.model_copy(update={"backbone_checkpoint": None}))
     try:
         net.load_state_dict(ck["state_dict"])
     except RuntimeError as err:

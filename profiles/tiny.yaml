@@ -39,6 +39,7 @@ model:
 train:
   epochs: 2
   batch_size: 8
+  step_size: 20           # the tiny runs' schedule before the default became 2 (no decay in 2 epochs)
 evaluate:
   trials: 3
   oracle_views: 4

@@ -37,11 +37,23 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pipeline.model.registry import DEFAULT_POINT_ENCODERS, POINT_ENCODER_SETS
+
 BASE = {
     "model.modalities": "points_mask",
-    "model.point_encoders": "pointnext_pointnet2",
+    "model.point_encoders": DEFAULT_POINT_ENCODERS,
     "model.fusion": "transformer",
 }
+
+
+def _encoder_rows(axis: str) -> list[tuple[str, str, dict[str, str]]]:
+    """The rows of one table that are point-encoder sets, from their one registry."""
+    return [
+        (s.ablation.variant, s.ablation.label, {"model.point_encoders": name})
+        for name, s in POINT_ENCODER_SETS.items()
+        if s.ablation is not None and s.ablation.axis == axis
+    ]
+
 
 # axis -> (table title, [(variant id, row label, overrides of BASE)]); the full model is "full"
 AXES: dict[str, tuple[str, list[tuple[str, str, dict[str, str]]]]] = {
@@ -55,26 +67,13 @@ AXES: dict[str, tuple[str, list[tuple[str, str, dict[str, str]]]]] = {
     ),
     "point_encoders": (
         "Ablation on point cloud encoders (paper Tables IV-V)",
-        [
-            ("full", "PointNeXt + PointNet++ (Ours)", {}),
-            (
-                "pointnet2_mlp",
-                "PointNet++ + LayerNorm MLP",
-                {"model.point_encoders": "pointnet2_mlp"},
-            ),
-            (
-                "pointnext_mlp",
-                "PointNeXt + LayerNorm MLP",
-                {"model.point_encoders": "pointnext_mlp"},
-            ),
-        ],
+        [("full", "PointNeXt + PointNet++ (Ours)", {}), *_encoder_rows("point_encoders")],
     ),
     "architecture": (
         "Ablation on network architecture (paper Tables VI-VII)",
         [
             ("full", "MVPNet (Ours)", {}),
-            ("no_pointnet2", "w/o PointNet++", {"model.point_encoders": "pointnext"}),
-            ("no_pointnext", "w/o PointNeXt", {"model.point_encoders": "pointnet2"}),
+            *_encoder_rows("architecture"),
             ("no_transformer", "w/o Transformer", {"model.fusion": "mlp"}),
         ],
     ),

@@ -156,3 +156,29 @@ def test_report_only_roundtrip_and_dry_run(tmp_path, capsys):
 @pytest.mark.parametrize("bad", [{"antipodal": None}, {"antipodal": {"similar": []}}, None])
 def test_rates_tolerates_malformed_metrics(bad):
     assert set(abl.rates(bad, "antipodal", "optimized").values()) == {None}
+
+
+def test_point_encoder_registry_config_and_ablations_agree():
+    """One registry: the config's choices, ENCODER_SETS, the model's factories and the ablation
+    variants are all read from pipeline.model.registry."""
+    import typing
+
+    from pipeline.model import mvpnet, registry
+
+    sets = list(registry.POINT_ENCODER_SETS)
+    choices = typing.get_args(ModelConfig.model_fields["point_encoders"].annotation)
+    assert list(choices) == sets == list(mvpnet.ENCODER_SETS)
+    assert ModelConfig().point_encoders == registry.DEFAULT_POINT_ENCODERS == sets[0]
+    assert abl.BASE["model.point_encoders"] == registry.DEFAULT_POINT_ENCODERS
+    assert mvpnet.POINT_ENCODERS is registry.POINT_ENCODERS
+    used = {e for s in registry.ENCODER_SETS.values() for e in s}
+    assert used == set(registry.POINT_ENCODERS)  # every encoder is in some set, none unknown
+    # every non-default set is exactly one ablation variant, which selects it
+    by_set = {
+        s["model.point_encoders"]: vid
+        for vid, s in abl.variants().items()
+        if s["model.point_encoders"] != abl.BASE["model.point_encoders"]
+    }
+    assert set(by_set) == set(sets[1:])
+    for name, vid in by_set.items():
+        assert registry.POINT_ENCODER_SETS[name].ablation.variant == vid

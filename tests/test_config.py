@@ -60,3 +60,57 @@ def test_bad_values(tmp_path, text, key):
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="no such params file"):
         load_params(tmp_path / "nope.yaml")
+
+
+# objects.mesh_dir: the code's None means pybullet_data/random_urdfs, which params.yaml spells as
+# the venv-relative path of that folder (the one key whose two spellings are the same setting)
+SAME_SETTING = {("objects", "mesh_dir")}
+
+
+def test_code_defaults_equal_params_yaml():
+    """A section left out of a params file (or a key of it) means what params.yaml says."""
+    from pipeline.config import Params
+
+    raw = yaml.safe_load((REPO / "params.yaml").read_text())
+    code = Params().model_dump(mode="json")
+    assert set(raw) == set(code), "params.yaml and pipeline.config have different sections"
+    diff = []
+    for sec, values in raw.items():
+        if not isinstance(values, dict):
+            if values != code[sec]:
+                diff.append(f"{sec}: params.yaml {values!r}, code {code[sec]!r}")
+            continue
+        assert set(values) == set(code[sec]), f"{sec}: keys differ from pipeline.config"
+        for key, value in values.items():
+            want = list(value) if isinstance(value, tuple) else value
+            if (sec, key) not in SAME_SETTING and want != code[sec][key]:
+                diff.append(f"{sec}.{key}: params.yaml {value!r}, code {code[sec][key]!r}")
+    assert not diff, "code defaults drifted from params.yaml: " + "; ".join(diff)
+    assert raw["objects"]["mesh_dir"].endswith("pybullet_data/random_urdfs")
+    assert code["objects"]["mesh_dir"] is None
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("evaluate: {detectors: [antipodl]}", "evaluate.detectors.0: Input should be 'antipodal'"),
+        ("evaluate: {detectors: []}", "evaluate.detectors is empty"),
+        ("evaluate: {detectors: [tsdf, tsdf]}", "lists a detector twice"),
+        ("model: {point_encoders: pointnet3}", "model.point_encoders: Input should be"),
+    ],
+)
+def test_registry_names_fail_when_params_load(tmp_path, text, match):
+    p = tmp_path / "params.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_params(p)
+
+
+def test_detector_literal_is_the_evaluation_registry():
+    import typing
+
+    from pipeline.config import Detector, EvaluateConfig
+    from pipeline.evaluation import DETECTORS
+
+    assert list(typing.get_args(Detector)) == list(DETECTORS)
+    assert set(EvaluateConfig().detectors) <= set(DETECTORS)

@@ -7,49 +7,21 @@ float, the masked cloud in the camera frame (OpenCV), metres.  Output: ``dt`` (B
 The cloud is centred on its centroid and scaled by ``POINT_SCALE_M`` before the point encoders
 (their radii are shape-relative); the centroid itself (where the object is, which Δt depends on
 most) enters the fusion as its own token.  Ablations (§IV-D) come from :class:`ModelConfig`:
-``modalities``, ``point_encoders`` (see ``ENCODER_SETS`` / ``POINT_ENCODERS``) and ``fusion``.
+``modalities``, ``point_encoders`` (registered in :mod:`pipeline.model.registry`) and ``fusion``.
 """
 
 from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from pipeline.config import ModelConfig
-from pipeline.model.pointnet2 import POINT_SCALE_M, PointNet2Encoder, sampling_plan
-from pipeline.model.pointnext import PointNeXtEncoder
+from pipeline.model.pointnet2 import POINT_SCALE_M, sampling_plan
+from pipeline.model.registry import ENCODER_SETS, ONE_TOKEN, POINT_ENCODERS
 from pipeline.model.resnet import ResNet18, fuse_resnet_bn, load_backbone
-
-
-@dataclass(frozen=True)
-class MVPNetConfig:
-    modalities: str = "points_mask"
-    point_encoders: str = "pointnext_pointnet2"
-    fusion: str = "transformer"
-    width: int = 128
-    layers: int = 2
-    heads: int = 4
-    centroids: int = 32
-    mask_base_width: int = 16
-    dropout: float = 0.0
-    backbone_checkpoint: str | None = None
-
-    @classmethod
-    def from_model_config(cls, cfg: ModelConfig) -> MVPNetConfig:
-        return cls(**cfg.model_dump())
-
-    @property
-    def use_mask(self) -> bool:
-        return "mask" in self.modalities
-
-    @property
-    def use_points(self) -> bool:
-        return "points" in self.modalities
 
 
 class DP3Encoder(nn.Module):
@@ -74,23 +46,6 @@ class DP3Encoder(nn.Module):
         return self.proj(f).unsqueeze(1)  # (B, 1, width)
 
 
-# name -> factory(width, centroids); every entry is built by tests/test_model.py
-POINT_ENCODERS: dict[str, Callable[[int, int], nn.Module]] = {
-    "pointnet2": lambda width, centroids: PointNet2Encoder(width, centroids),
-    "pointnext": lambda width, centroids: PointNeXtEncoder(width, centroids),
-    "dp3_mlp": lambda width, centroids: DP3Encoder(width),
-}
-
-# model.point_encoders -> the encoders it combines (paper Tables IV-VI)
-ENCODER_SETS: dict[str, tuple[str, ...]] = {
-    "pointnext_pointnet2": ("pointnext", "pointnet2"),
-    "pointnext": ("pointnext",),
-    "pointnet2": ("pointnet2",),
-    "pointnet2_mlp": ("pointnet2", "dp3_mlp"),
-    "pointnext_mlp": ("pointnext", "dp3_mlp"),
-}
-
-
 def sine_embedding_2d(h: int, w: int, width: int) -> torch.Tensor:
     """DETR's 2D sinusoidal position embedding (Carion et al. 2020) -> (h*w, width)."""
     if width % 4:
@@ -107,7 +62,7 @@ def sine_embedding_2d(h: int, w: int, width: int) -> torch.Tensor:
 class MaskEncoder(nn.Module):
     """ResNet-18 on the mask; each last-stage feature cell is a token (+ 2D sine position)."""
 
-    def __init__(self, cfg: MVPNetConfig) -> None:
+    def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.backbone = ResNet18(in_channels=1, base_width=cfg.mask_base_width)
         if cfg.backbone_checkpoint:
@@ -137,7 +92,7 @@ class MLP(nn.Module):
 class TransformerFusion(nn.Module):
     """[CLS] + all tokens -> pre-norm Transformer encoder -> the [CLS] output (paper §III-C2)."""
 
-    def __init__(self, cfg: MVPNetConfig) -> None:
+    def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cls = nn.Parameter(torch.zeros(1, 1, cfg.width))
         nn.init.normal_(self.cls, std=0.02)
@@ -164,7 +119,7 @@ class TransformerFusion(nn.Module):
 class MLPFusion(nn.Module):
     """Ablation (§IV-D3): mean-pool each token group, concatenate, MLP."""
 
-    def __init__(self, cfg: MVPNetConfig, n_groups: int) -> None:
+    def __init__(self, cfg: ModelConfig, n_groups: int) -> None:
         super().__init__()
         self.mlp = MLP(n_groups * cfg.width, 2 * cfg.width, cfg.width, cfg.dropout)
 
@@ -174,7 +129,7 @@ class MLPFusion(nn.Module):
 
 
 class MVPNet(nn.Module):
-    def __init__(self, cfg: MVPNetConfig) -> None:
+    def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         if cfg.point_encoders not in ENCODER_SETS:
             raise ValueError(
@@ -246,9 +201,8 @@ class MVPNet(nn.Module):
         return dt, dq
 
 
-def build_model(cfg: ModelConfig | MVPNetConfig) -> MVPNet:
-    if isinstance(cfg, ModelConfig):
-        cfg = MVPNetConfig.from_model_config(cfg)
+def build_model(cfg: ModelConfig) -> MVPNet:
+    """The network of the ``model`` params section (the frozen config is the model's own)."""
     return MVPNet(cfg)
 
 
@@ -256,10 +210,10 @@ def count_parameters(net: nn.Module) -> int:
     return sum(p.numel() for p in net.parameters())
 
 
-def token_count(cfg: MVPNetConfig, mask_size: int) -> int:
+def token_count(cfg: ModelConfig, mask_size: int) -> int:
     """Tokens entering fusion (without [CLS]): mask cells + point tokens + the centroid token."""
     cells = math.ceil(mask_size / 32) ** 2 if cfg.use_mask else 0
     if not cfg.use_points:
         return cells
-    pts = sum(1 if n == "dp3_mlp" else cfg.centroids for n in ENCODER_SETS[cfg.point_encoders])
+    pts = sum(1 if n in ONE_TOKEN else cfg.centroids for n in ENCODER_SETS[cfg.point_encoders])
     return cells + pts + 1

@@ -57,7 +57,7 @@ def box_object(tmp: Path, params: Params):
 
 def oracle(params: Params) -> tuple[float, dict, list]:
     """Seconds to render + score ``evaluate.oracle_views`` views; one observation for the model."""
-    from pipeline.quality import ViewObservation, get_quality
+    from pipeline.quality import StoredView, get_quality
     from pipeline.render import ViewRenderer, canonical_pose, split_observation
     from pipeline.sim.camera import Intrinsics
     from pipeline.sim.layout import Layout
@@ -96,7 +96,7 @@ def oracle(params: Params) -> tuple[float, dict, list]:
                 o, s, m = split_observation(
                     obs, K, geoms, centre, params.render, params.camera.far_m
                 )
-                view = ViewObservation(obj.object_id, k, o, s, poses[k], attrs, Path(tmp))
+                view = StoredView(obj.object_id, k, o, s, poses[k], attrs, Path(tmp))
                 quality(view, np.random.default_rng(k), params.scoring)
                 if first is None and m.any():
                     first = (m, obs.depth, K)

@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.config import ScoringConfig  # noqa: E402
 from pipeline.grasps import antipodal  # noqa: E402
-from pipeline.quality import ViewObservation  # noqa: E402
+from pipeline.quality import StoredView  # noqa: E402
 from pipeline.quality.grasp import grasp_quality  # noqa: E402
 
 W, H, FOVY = 1280, 720, 42.0
@@ -70,7 +70,7 @@ def main(n_render: int = 10, n_score: int = 10) -> dict:
     table = pts[~is_obj & (z < 1.0)]
     scene = table[rng.choice(len(table), 2048, replace=False)]
     cfg = ScoringConfig(repeats=5)
-    view = ViewObservation("bench", 0, obj, scene, np.array([0, 0, 0, 1.0, 0, 0, 0]), {})
+    view = StoredView("bench", 0, obj, scene, np.array([0, 0, 0, 1.0, 0, 0, 0]), {})
     grasp_quality(view, np.random.default_rng(1), cfg)
     t = time.perf_counter()
     for i in range(n_score):

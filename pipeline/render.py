@@ -32,7 +32,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 @dataclass
-class Observation:
+class RenderedFrame:
+    """One rendered camera frame: images only, the whole scene (no object cloud yet)."""
+
     depth: np.ndarray  # (H, W) f4 metric z-depth, metres; far plane where nothing is hit
     geom: np.ndarray  # (H, W) i4 geom id per pixel, -1 for background
     rgb: np.ndarray | None = None
@@ -122,7 +124,7 @@ class ViewRenderer:
         self.mujoco.mj_kinematics(self.model, self.data)
         self.mujoco.mj_camlight(self.model, self.data)
 
-    def render(self, pose7: np.ndarray) -> Observation:
+    def render(self, pose7: np.ndarray) -> RenderedFrame:
         mj = self.mujoco
         self.set_camera(pose7)
         self._gl.make_current()
@@ -154,7 +156,7 @@ class ViewRenderer:
             mj.mjr_render(self._rect, scn, self._ctx)
             mj.mjr_readPixels(self._rgb_buf, None, self._rect, self._ctx)
             rgb = self._rgb_buf[::-1].copy()
-        return Observation(depth=depth, geom=geom, rgb=rgb)
+        return RenderedFrame(depth=depth, geom=geom, rgb=rgb)
 
 
 def fixed_rows(points: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
@@ -180,7 +182,7 @@ def split_observations_reference(
     """Object and scene clouds (camera frame, unpadded) and object masks of B views, in numpy:
     the specification of :func:`split_observations`, which computes the same bytes compiled.
 
-    ``depth``, ``geom``: (B, H, W) as :class:`Observation`; ``centres_cam``: (B, 3) the object
+    ``depth``, ``geom``: (B, H, W) as :class:`RenderedFrame`; ``centres_cam``: (B, 3) the object
     centre in each camera.  The object cloud holds every object pixel, in row-major pixel order.
     The scene cloud (non-object pixels within ``render.scene_radius_m`` of the centre) is
     voxelised at ``render.scene_voxel_m`` with :func:`pipeline.geometry.voxelise`, and
@@ -302,7 +304,7 @@ def _pixel_offsets(K: Intrinsics, shape: tuple[int, int], s: int):
 
 
 def split_observation(
-    obs: Observation,
+    obs: RenderedFrame,
     K: Intrinsics,
     object_geoms: np.ndarray,
     centre_cam: np.ndarray,

@@ -27,7 +27,7 @@ from pipeline.dataset.schema import VIEW_ARRAYS
 from pipeline.errors import MvpError
 from pipeline.io import atomic_dir
 from pipeline.parallel import map_items
-from pipeline.quality import ViewObservation, check_scores, get_quality
+from pipeline.quality import StoredView, check_scores, get_quality
 from pipeline.rng import view_rng
 
 SCORE_ARRAYS = ("raw", "aggregate")
@@ -69,9 +69,9 @@ def load_object(group: zarr.Group, where: str) -> dict[str, Any]:
 
 def view_observation(
     data: dict[str, Any], object_id: str, k: int, mesh_root: Path | None
-) -> ViewObservation:
+) -> StoredView:
     n, m = int(data["obj_count"][k]), int(data["scene_count"][k])
-    return ViewObservation(
+    return StoredView(
         object_id=object_id,
         view=k,
         obj_points=data["obj_points"][k, :n].astype(np.float32),

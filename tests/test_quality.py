@@ -7,7 +7,7 @@ import pytest
 
 from pipeline.config import ScoringConfig
 from pipeline.errors import MvpError
-from pipeline.quality import QUALITY, ViewObservation, check_scores, get_quality
+from pipeline.quality import QUALITY, StoredView, check_scores, get_quality
 from pipeline.quality.grasp import grasp_quality, top_k_mean
 from pipeline.quality.visible_surface import visible_surface_quality
 from tests.test_antipodal import CENTRE, HALF, raycast_box, subsample, yaw
@@ -16,9 +16,7 @@ CFG = ScoringConfig(repeats=2, n_candidates=128)
 INTR = {"fx": 450.0, "fy": 450.0, "cx": 0.0, "cy": 0.0, "width": 400, "height": 400}
 
 
-def make_view(
-    pts, mesh_root=None, table_z=None, obj_pose=(0, 0, 0.45, 1, 0, 0, 0)
-) -> ViewObservation:
+def make_view(pts, mesh_root=None, table_z=None, obj_pose=(0, 0, 0.45, 1, 0, 0, 0)) -> StoredView:
     # camera frame = world frame (identity pose) so obj_pose is directly in the camera frame;
     # the principal point is the image centre shifted so the synthetic (u, v) = f X/Z + 200
     attrs = {
@@ -29,7 +27,7 @@ def make_view(
     }
     if table_z is not None:
         attrs["table_z"] = table_z
-    return ViewObservation(
+    return StoredView(
         "obj",
         0,
         np.asarray(pts, np.float32),

@@ -128,8 +128,9 @@ class ZBuffer:
 
 
 @dataclass(frozen=True)
-class Observation:
-    """One view prepared for detection (no randomness: reuse it across repeats).
+class AntipodalInput:
+    """One view's clouds prepared for antipodal detection (no randomness: reuse it across
+    repeats); built by :func:`prepare` from a view's object and scene clouds.
 
     points:  (N, 3) float32 object cloud, camera frame, metres
     normals: (N, 3) float32 unit outward normals (oriented toward the camera)
@@ -240,7 +241,7 @@ def prepare(
     obj_points: np.ndarray,
     scene_points: np.ndarray,
     table: tuple[np.ndarray, float] | None = None,
-) -> Observation | None:
+) -> AntipodalInput | None:
     """Normals, z-buffer and collision clouds of one view; ``None`` if the object is not seen.
 
     obj_points: (N, 3), scene_points: (M, 3), camera frame, metres, padding rows removed.
@@ -265,7 +266,7 @@ def prepare(
     near_scene = scene[np.linalg.norm(scene - centroid, axis=1) < SCENE_REACH_M]
     # Support scale: neighbours within a pad radius, median over the working cloud.
     n_ref = np.median(cKDTree(work).query_ball_point(work, PAD_RADIUS_M, return_length=True))
-    return Observation(
+    return AntipodalInput(
         points=work,
         normals=estimate_normals(work),
         coll_obj=voxelise(obj, COLLISION_VOXEL_M),
@@ -310,7 +311,7 @@ def _revealed(xv: np.ndarray) -> np.ndarray:
 
 
 def contact_terms(
-    obs: Observation, idx: np.ndarray, x: np.ndarray, cfg: ScoringConfig
+    obs: AntipodalInput, idx: np.ndarray, x: np.ndarray, cfg: ScoringConfig
 ) -> dict[str, np.ndarray]:
     """Approach-independent terms of C contacts (vectorised over contacts and points).
 
@@ -410,7 +411,7 @@ def _approach_basis(p1: np.ndarray, x: np.ndarray, down: np.ndarray) -> np.ndarr
     return out
 
 
-def _down(obs: Observation) -> np.ndarray:
+def _down(obs: AntipodalInput) -> np.ndarray:
     return -obs.table[0] if obs.table is not None else np.array([0.0, 1.0, 0.0])
 
 
@@ -471,7 +472,7 @@ def _finger_samples(openings: np.ndarray) -> np.ndarray:
 
 
 def score_grasps(
-    obs: Observation, idx: np.ndarray, x: np.ndarray, phi: np.ndarray, cfg: ScoringConfig
+    obs: AntipodalInput, idx: np.ndarray, x: np.ndarray, phi: np.ndarray, cfg: ScoringConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vectorised scores of C contacts x A approach angles.
 
@@ -522,7 +523,7 @@ def _naive_inside(p_local: np.ndarray, boxes: list[gripper.Box]) -> bool:
 
 
 def score_grasps_naive(
-    obs: Observation, idx: np.ndarray, x: np.ndarray, phi: np.ndarray, cfg: ScoringConfig
+    obs: AntipodalInput, idx: np.ndarray, x: np.ndarray, phi: np.ndarray, cfg: ScoringConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Loop reference of :func:`score_grasps` (same inputs and outputs), for tests only."""
     alpha = _cone(cfg)
@@ -601,7 +602,7 @@ def score_grasps_naive(
 
 
 def sample_candidates(
-    obs: Observation, rng: np.random.Generator, cfg: ScoringConfig
+    obs: AntipodalInput, rng: np.random.Generator, cfg: ScoringConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Draw contacts, tilted closing axes and approach angles.
 
@@ -626,7 +627,7 @@ def sample_candidates(
 
 
 def detect_observation(
-    obs: Observation | None, rng: np.random.Generator, cfg: ScoringConfig
+    obs: AntipodalInput | None, rng: np.random.Generator, cfg: ScoringConfig
 ) -> Grasps:
     """One detection on a prepared view: feasible grasps (score > 0), best first."""
     if obs is None:

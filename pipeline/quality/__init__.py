@@ -3,11 +3,11 @@ function can be customized accordingly").
 
 A quality function scores one rendered view of one object::
 
-    def my_quality(view: ViewObservation, rng: np.random.Generator, cfg: ScoringConfig) -> np.ndarray:
+    def my_quality(view: StoredView, rng: np.random.Generator, cfg: ScoringConfig) -> np.ndarray:
         '''Return (cfg.repeats,) float scores in [0, 1], one per repeat (finite, never NaN).'''
 
 ``view`` holds that view's arrays (camera frame, metres, padding removed) and its object group's
-attributes (see :class:`ViewObservation`); ``rng`` is the view's own generator, keyed by
+attributes (see :class:`StoredView`); ``rng`` is the view's own generator, keyed by
 (seed, "score", object id, view index), so results never depend on worker count; ``cfg`` is the
 ``scoring`` params section.  A deterministic function returns the same value for every repeat.
 The score stage keeps the (K, R) raw scores and their mean over repeats per view.
@@ -31,11 +31,11 @@ from pipeline.config import ScoringConfig
 from pipeline.errors import MvpError
 from pipeline.geometry import quat_to_matrix, table_plane
 
-QualityFn = Callable[["ViewObservation", np.random.Generator, ScoringConfig], np.ndarray]
+QualityFn = Callable[["StoredView", np.random.Generator, ScoringConfig], np.ndarray]
 
 
 @dataclass(frozen=True)
-class ViewObservation:
+class StoredView:
     """One view of one object, as the render stage stored it (``pipeline.dataset.schema``).
 
     object_id:    the object's group name in ``data/views/``
@@ -78,6 +78,11 @@ class ViewObservation:
             )
         fx, fy, cx, cy, w, h = k
         return float(fx), float(fy), float(cx), float(cy), int(w), int(h)
+
+
+# The name quality functions imported before it said what it holds; user functions registered by
+# dotted path (and pipeline/evaluation.py, until it is split) still import it.
+ViewObservation = StoredView
 
 
 def _grasp() -> QualityFn:
@@ -123,7 +128,7 @@ def get_quality(name: str) -> QualityFn:
     )
 
 
-def check_scores(scores: Any, view: ViewObservation, cfg: ScoringConfig) -> np.ndarray:
+def check_scores(scores: Any, view: StoredView, cfg: ScoringConfig) -> np.ndarray:
     """Validate a quality function's output: (repeats,) finite floats in [0, 1]."""
     where = f"scoring.quality={cfg.quality!r} on object {view.object_id!r} view {view.view}"
     arr = np.asarray(scores, dtype=np.float64)

@@ -12,7 +12,7 @@ import numpy as np
 
 from pipeline.config import ScoringConfig
 from pipeline.grasps import antipodal
-from pipeline.quality import ViewObservation
+from pipeline.quality import StoredView
 
 
 def top_k_mean(scores: np.ndarray, k: int) -> float:
@@ -21,9 +21,7 @@ def top_k_mean(scores: np.ndarray, k: int) -> float:
     return float(best.sum() / k)
 
 
-def grasp_quality(
-    view: ViewObservation, rng: np.random.Generator, cfg: ScoringConfig
-) -> np.ndarray:
+def grasp_quality(view: StoredView, rng: np.random.Generator, cfg: ScoringConfig) -> np.ndarray:
     """(cfg.repeats,) top-k mean antipodal grasp scores of one view, in [0, 1]."""
     obs = antipodal.prepare(view.obj_points, view.scene_points, view.table_plane())
     out = np.zeros(cfg.repeats)

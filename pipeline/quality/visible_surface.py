@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 from pipeline.config import ScoringConfig
 from pipeline.errors import MvpError
 from pipeline.geometry import quat_to_matrix
-from pipeline.quality import ViewObservation
+from pipeline.quality import StoredView
 
 
 @functools.lru_cache(maxsize=8)
@@ -94,7 +94,7 @@ def visible_fraction(
 
 
 def visible_surface_quality(
-    view: ViewObservation, rng: np.random.Generator, cfg: ScoringConfig
+    view: StoredView, rng: np.random.Generator, cfg: ScoringConfig
 ) -> np.ndarray:
     """(cfg.repeats,) the visible surface fraction in [0, 1], the same for every repeat."""
     if len(view.obj_points) == 0:

@@ -15,25 +15,20 @@ The last stdout line is one JSON object.
 
 from __future__ import annotations
 
-import json
-import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pipeline.config import CameraConfig, EvaluateConfig, ObjectsConfig, SceneConfig  # noqa: E402
-from pipeline.grasps import physics  # noqa: E402
-from pipeline.sim import names  # noqa: E402
-from pipeline.sim.catalog import make_object  # noqa: E402
-from pipeline.sim.layout import Layout  # noqa: E402
-from pipeline.sim.scene import Placement, build_spec  # noqa: E402
+from pipeline import bench
+from pipeline.config import CameraConfig, EvaluateConfig, ObjectsConfig, SceneConfig
+from pipeline.grasps import physics
+from pipeline.sim import names
+from pipeline.sim.catalog import make_object
+from pipeline.sim.layout import Layout
+from pipeline.sim.scene import Placement, build_spec
 
 N_GRASPS = 60
 BARE_STEPS = 20_000
@@ -41,14 +36,7 @@ HALF = np.array([0.025, 0.05, 0.025])  # box half extents, metres (narrow side a
 
 
 def box_object(tmp: Path):
-    v = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * HALF
-    path = tmp / "box.obj"
-    quads = [(1, 2, 4, 3), (5, 7, 8, 6), (1, 5, 6, 2), (3, 4, 8, 7), (1, 3, 7, 5), (2, 6, 8, 4)]
-    tris = [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
-    text = "".join(f"v {a} {b} {c}\n" for a, b, c in v) + "".join(
-        f"f {a} {b} {c}\n" for a, b, c in tris
-    )
-    path.write_text(text)
+    path = bench.write_box(tmp, HALF)
     cfg = ObjectsConfig(mass_range_kg=(0.1, 0.1))
     return make_object(path, "box.obj", 1.0, "similar", cfg)
 
@@ -153,4 +141,4 @@ def main() -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(main()))
+    bench.emit(main())

@@ -16,25 +16,21 @@ The last stdout line is one JSON object.
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-from pipeline.config import Params  # noqa: E402
-from pipeline.inference import preprocess  # noqa: E402
-from pipeline.model.loss import mvp_loss  # noqa: E402
-from pipeline.model.mvpnet import build_model, count_parameters  # noqa: E402
-from pipeline.training import make_optimizer  # noqa: E402
+from pipeline import bench
+from pipeline.config import Params
+from pipeline.inference import preprocess
+from pipeline.model.loss import mvp_loss
+from pipeline.model.mvpnet import build_model, count_parameters
+from pipeline.training import make_optimizer
 
 HALF = np.array([0.025, 0.04, 0.03])  # oracle scene: a box, half extents in metres
 TRAIN_STEPS = 6
@@ -44,14 +40,7 @@ DECISIONS = 10
 def box_object(tmp: Path, params: Params):
     from pipeline.sim.catalog import make_object
 
-    v = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * HALF
-    quads = [(1, 2, 4, 3), (5, 7, 8, 6), (1, 5, 6, 2), (3, 4, 8, 7), (1, 3, 7, 5), (2, 6, 8, 4)]
-    tris = [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
-    path = tmp / "box.obj"
-    path.write_text(
-        "".join(f"v {a} {b} {c}\n" for a, b, c in v)
-        + "".join(f"f {a} {b} {c}\n" for a, b, c in tris)
-    )
+    path = bench.write_box(tmp, HALF)
     return make_object(path, "box.obj", 1.0, "similar", params.objects)
 
 
@@ -189,7 +178,7 @@ def main() -> None:
     if oracle_s is not None:
         result["oracle_over_oneshot"] = 1000 * oracle_s / result["decision_ms"]
     result["train_samples_per_s"] = train_throughput(params)
-    print(json.dumps(result))
+    bench.emit(result)
 
 
 if __name__ == "__main__":

@@ -10,29 +10,25 @@ resolution.
 
 from __future__ import annotations
 
-import json
-import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pipeline.config import ComputeConfig, load_params  # noqa: E402
-from pipeline.render import canonical_pose, render_all, render_object  # noqa: E402
-from pipeline.sim.catalog import build_catalog  # noqa: E402
-from pipeline.sim.layout import Layout  # noqa: E402
-from pipeline.sim.scene import Placement, build_spec  # noqa: E402
-from pipeline.views import camera_poses, sample_positions  # noqa: E402
+from pipeline import bench
+from pipeline.config import ComputeConfig
+from pipeline.render import canonical_pose, render_all, render_object
+from pipeline.sim.catalog import build_catalog
+from pipeline.sim.layout import Layout
+from pipeline.sim.scene import Placement, build_spec
+from pipeline.views import camera_poses, sample_positions
 
 
 def bare_loop(params, obj, n_views: int) -> float:
     """Views/s of a bare depth + segmentation render loop (no stage code)."""
+    import mujoco  # after pipeline.bench set the headless GL backend
+
     pose = canonical_pose(obj, params.scene, params.camera)
     lay = Layout.from_config(params.scene)
     pos = sample_positions(n_views, pose[:3], params.views, lay, np.random.default_rng(0))
@@ -60,7 +56,8 @@ def bare_loop(params, obj, n_views: int) -> float:
 
 
 def main() -> None:
-    params = load_params("params.yaml")
+    args = bench.parser(__doc__).parse_args()
+    params = bench.load_bench_params(sets=args.set)
     n_views = 256
     params = params.model_copy(
         update={"render": params.render.model_copy(update={"n_views": n_views})}
@@ -114,7 +111,7 @@ def main() -> None:
         "stage_vs_bare_1280x720": round(stage_hi_vps / float(bare_hi), 3),
         "views_per_s_1280x720": round(stage_hi_vps, 2),
     }
-    print(json.dumps(result))
+    bench.emit(result)
 
 
 if __name__ == "__main__":

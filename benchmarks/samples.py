@@ -19,20 +19,13 @@ the samples' yaw jitter t_best stays admissible.
 
 from __future__ import annotations
 
-import json
-import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from pipeline.config import ComputeConfig, load_params  # noqa: E402
+from pipeline import bench
 
 FRONTAL_WORLD_OFFSET = np.array([0.05, -0.42, 0.12])  # m, from the object centre
 COUNT = 96
@@ -59,7 +52,7 @@ def synthetic_optima(params) -> dict:
 def bench_samples(params, optima, tmp: Path) -> tuple[float, float, Path, dict]:
     from pipeline.dataset.samples import generate_samples
 
-    sync = ComputeConfig(scheduler="synchronous", workers=1)
+    sync = bench.compute_for(1)  # one worker: the per-worker rate
     store = tmp / "samples.zarr"
     t = time.perf_counter()
     summary = generate_samples(params, optima, store, tmp / "summary.json", sync)
@@ -90,7 +83,7 @@ def bench_training(params, store: Path) -> float:
     from pipeline.dataset.loader import SamplesDataset, make_loader
     from pipeline.model.loss import mvp_loss
     from pipeline.model.mvpnet import build_model
-    from pipeline.training import _inputs, make_optimizer
+    from pipeline.training import make_optimizer, model_inputs
 
     bs = params.train.batch_size
     ds = SamplesDataset(store, "train", shuffle=False)
@@ -103,7 +96,7 @@ def bench_training(params, store: Path) -> float:
     net.train()
 
     def step() -> None:
-        dt, dq = net(*_inputs(net, b))
+        dt, dq = net(*model_inputs(net, b))
         loss, _ = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], params.train.lambda_rot)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -119,7 +112,8 @@ def bench_training(params, store: Path) -> float:
 
 
 def main() -> None:
-    params = load_params("params.yaml")
+    args = bench.parser(__doc__).parse_args()
+    params = bench.load_bench_params(sets=args.set)
     params = params.model_copy(
         update={"samples": params.samples.model_copy(update={"count": COUNT, "shard_size": SHARD})}
     )
@@ -144,7 +138,7 @@ def main() -> None:
         "loader_over_training": round(loader / train, 2),
         "target_loader_over_training": 5.0,
     }
-    print(json.dumps(result))
+    bench.emit(result)
 
 
 if __name__ == "__main__":

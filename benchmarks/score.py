@@ -10,19 +10,18 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported
+# One BLAS/OpenMP thread, as in a score-stage dask worker: the libraries read these when numpy
+# (and mujoco) load them, so they precede every other import (hence the E402 exemptions).
+os.environ.setdefault("MUJOCO_GL", "egl")
 for _k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_k, "1")
 
-import json  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from pipeline import bench  # noqa: E402
 from pipeline.config import ScoringConfig  # noqa: E402
 from pipeline.grasps import antipodal  # noqa: E402
 from pipeline.quality import StoredView  # noqa: E402
@@ -94,4 +93,4 @@ def main(n_render: int = 10, n_score: int = 10) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(main()))
+    bench.emit(main())

@@ -6,16 +6,15 @@ Per object: best / median view score (target: median over objects >= 1.5) and th
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from pipeline.config import load_params  # noqa: E402
-from pipeline.optimum import find_optimum, positions_in_object  # noqa: E402
-from pipeline.scoring import load_object, object_ids, open_views, read_scores  # noqa: E402
+from pipeline import bench
+from pipeline.config import load_params
+from pipeline.optimum import find_optimum, positions_in_object
+from pipeline.scoring import load_object, object_ids, open_views, read_scores
 
 
 def main(views_dir: str = "data/views", scores_dir: str = "data/scores") -> dict:
@@ -52,4 +51,4 @@ def main(views_dir: str = "data/views", scores_dir: str = "data/scores") -> dict
 
 
 if __name__ == "__main__":
-    print(json.dumps(main(*sys.argv[1:3])))
+    bench.emit(main(*sys.argv[1:3]))

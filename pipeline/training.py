@@ -141,9 +141,11 @@ def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch
     return {k: v.to(device) for k, v in batch.items()}
 
 
-def _inputs(
+def model_inputs(
     net: MVPNet, b: dict[str, torch.Tensor]
 ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """(mask (B, 1, M, M) or None, points (B, P, 3) or None) of a loader batch: the inputs of
+    the modalities ``net`` was built with (``model.modalities``)."""
     return (b["mask"] if net.cfg.use_mask else None, b["points"] if net.cfg.use_points else None)
 
 
@@ -155,7 +157,7 @@ def train_epoch(
     n = 0
     for batch in loader:
         b = _to(batch, device)
-        dt, dq = net(*_inputs(net, b))
+        dt, dq = net(*model_inputs(net, b))
         loss, parts = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], lambda_rot)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -176,7 +178,7 @@ def predict_split(
     out: list[list[np.ndarray]] = [[], [], [], []]
     for batch in loader:
         b = _to(batch, device)
-        dt, dq = net(*_inputs(net, b))
+        dt, dq = net(*model_inputs(net, b))
         for lst, v in zip(out, (dt, dq, b["delta_t"], b["delta_q"]), strict=True):
             lst.append(v.double().cpu().numpy())
     return tuple(np.concatenate(v) for v in out)  # type: ignore[return-value]

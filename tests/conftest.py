@@ -12,26 +12,16 @@ import numpy as np
 import pytest
 import yaml
 
+from pipeline import bench
+
 REPO = Path(__file__).resolve().parents[1]
 TINY_PROFILE = REPO / "profiles" / "tiny.yaml"
 
 
 def box_obj(half: tuple[float, float, float]) -> str:
-    """A closed box mesh as OBJ text (units as given)."""
-    hx, hy, hz = half
-    v = [(sx * hx, sy * hy, sz * hz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
-    faces = [
-        (1, 3, 4, 2),
-        (5, 6, 8, 7),
-        (1, 2, 6, 5),
-        (3, 7, 8, 4),
-        (1, 5, 7, 3),
-        (2, 4, 8, 6),
-    ]
-    lines = [f"v {x} {y} {z}" for x, y, z in v]
-    for a, b, c, d in faces:
-        lines += [f"f {a} {b} {c}", f"f {a} {c} {d}"]
-    return "\n".join(lines) + "\n"
+    """A closed box mesh as OBJ text (units as given): :func:`pipeline.bench.box_obj` with the
+    inward winding these meshes always had (the pipeline tests' artifacts hash their text)."""
+    return bench.box_obj(half, inward=True)
 
 
 def prism_obj(radius: float, half_h: float, n: int = 12) -> str:

@@ -1,6 +1,6 @@
 """Frames, quaternions and the paper's label equations.
 
-Conventions (ARCHITECTURE.md): world z-up; quaternions (w, x, y, z) scalar first; camera poses are
+Conventions (docs/architecture.md): world z-up; quaternions (w, x, y, z) scalar first; camera poses are
 the OpenCV camera frame (x right, y down, z forward) expressed in the world.  MuJoCo cameras look
 along -z with y up: ``R_cv = R_mj @ diag(1, -1, -1)``, converted only here.
 """

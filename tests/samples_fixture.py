@@ -2,7 +2,7 @@
 
 Objects are boxes of a few shape types; each type has its own optimum p_cam^obj (object frame),
 so the label depends on what the cloud looks like.  Poses follow the project's conventions
-(ARCHITECTURE.md): object yawed about world z, camera on the admissible sphere looking at the
+(docs/architecture.md): object yawed about world z, camera on the admissible sphere looking at the
 object with no roll, labels from paper Eq. 1-2 via ``pipeline.geometry``, inputs through
 ``pipeline.inference.preprocess_observation`` exactly as the samples stage does.
 """

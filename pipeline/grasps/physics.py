@@ -5,7 +5,7 @@ The hand is a free body ``mvp_hand`` welded (soft equality constraint) to a moca
 fingers are boxes of exactly :func:`pipeline.grasps.gripper.hand_boxes` dimensions, and the hand
 body frame *is* the grasp frame of ``gripper.py`` (origin mid-pads, x closing, z approach).  Each
 finger is a slide joint driven by a position actuator whose force is clamped to
-``evaluate.grip_force_n`` (default 20 N, FINDINGS.md: 8 N let objects be squeezed out), so the
+``evaluate.grip_force_n`` (default 20 N, docs/findings.md: 8 N let objects be squeezed out), so the
 squeeze on an object is bounded and known.  The object moves only through contact: no weld,
 mocap or attachment touches it.
 
@@ -55,7 +55,8 @@ HAND_MASS_KG: Final = 0.73  # Franka Hand
 FINGER_MASS_KG: Final = 0.05
 FINGER_KP: Final = 5000.0  # N/m: saturates the force clamp within 4 mm of error at 20 N
 FINGER_KV: Final = 100.0  # N s/m: closing speed ~ grip force / kv = 0.2 m/s
-FINGER_FRICTION: Final = (1.0, 0.01, 0.0001)  # sliding, torsional, rolling (FINDINGS: mu = 1)
+# sliding, torsional, rolling (docs/findings.md: mu = 1)
+FINGER_FRICTION: Final = (1.0, 0.01, 0.0001)
 FINGER_CONDIM: Final = 4  # sliding + torsional friction; MuJoCo uses the max condim of a pair
 # Stiff hand contacts: MuJoCo's default (0.02 s) let a 20 N pad sink ~1.5 cm into a 0.1 kg mesh
 # hull, where the convex collider flipped the normal and the box slipped out (9 of 30 front
@@ -75,7 +76,7 @@ BLOCK_LAG_M: Final = 0.008  # hand this far behind its target while moving = pus
 SETTLED_LAG_M: Final = 0.003  # ... and this far after the dwell
 CLOSE_S: Final = 0.35  # fingers close 4 cm at ~0.2 m/s, then settle on the object
 HOLD_S: Final = 1.0
-LIFT_TOLERANCE: Final = 0.8  # success: raised >= 0.8 x lift_m (FINDINGS.md prototype)
+LIFT_TOLERANCE: Final = 0.8  # success: raised >= 0.8 x lift_m (docs/findings.md prototype)
 
 REASONS: Final = ("success", "pregrasp_collision", "approach_contact", "no_contact", "dropped")
 
@@ -98,7 +99,7 @@ class GraspResult:
 
 # ---- building -----------------------------------------------------------------------------------
 def configure_contacts(spec: mujoco.MjSpec) -> None:
-    """Global solver options under which grasps hold (FINDINGS.md: 'settings that worked').
+    """Global solver options under which grasps hold (docs/findings.md: 'settings that worked').
 
     Elliptic friction cones, impratio 10 (stiffer friction than normal constraints, no creeping
     slip) and the implicitfast integrator (actuator damping integrated implicitly).

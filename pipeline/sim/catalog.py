@@ -9,7 +9,7 @@ on), taken in numeric order until ``n_similar + n_novel`` are found.  Bring-your
 meshes used, split in the same 65:18 proportion.
 
 Collision geometry is the mesh's **convex hull** (MuJoCo collides meshes through their hull
-anyway), and the hull is also what we render, so depth and physics agree (FINDINGS.md: grasps
+anyway), and the hull is also what we render, so depth and physics agree (docs/findings.md: grasps
 aimed into concavities that physics fills fail).  A convex decomposition (CoACD) would keep
 concavities but costs a new dependency and seconds per object; the random_urdfs blobs are
 mostly convex-ish, so the hull is the better trade here.

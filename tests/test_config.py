@@ -48,6 +48,11 @@ def test_typo_names_the_key(tmp_path):
         ("camera:\n  near_m: 2\n  far_m: 1\n", "camera"),
         ("model:\n  width: 30\n  heads: 4\n", "model"),
         ("[1, 2]\n", "mapping"),
+        # registry names: a typo fails when params load, not when the stage reaches it
+        ("evaluate: {detectors: [antipodl]}", "evaluate.detectors.0: Input should be 'antipodal'"),
+        ("evaluate: {detectors: []}", "evaluate.detectors is empty"),
+        ("evaluate: {detectors: [tsdf, tsdf]}", "lists a detector twice"),
+        ("model: {point_encoders: pointnet3}", "model.point_encoders: Input should be"),
     ],
 )
 def test_bad_values(tmp_path, text, key):
@@ -88,22 +93,6 @@ def test_code_defaults_equal_params_yaml():
     assert not diff, "code defaults drifted from params.yaml: " + "; ".join(diff)
     assert raw["objects"]["mesh_dir"].endswith("pybullet_data/random_urdfs")
     assert code["objects"]["mesh_dir"] is None
-
-
-@pytest.mark.parametrize(
-    "text, match",
-    [
-        ("evaluate: {detectors: [antipodl]}", "evaluate.detectors.0: Input should be 'antipodal'"),
-        ("evaluate: {detectors: []}", "evaluate.detectors is empty"),
-        ("evaluate: {detectors: [tsdf, tsdf]}", "lists a detector twice"),
-        ("model: {point_encoders: pointnet3}", "model.point_encoders: Input should be"),
-    ],
-)
-def test_registry_names_fail_when_params_load(tmp_path, text, match):
-    p = tmp_path / "params.yaml"
-    p.write_text(text)
-    with pytest.raises(ConfigError, match=match):
-        load_params(p)
 
 
 def test_detector_literal_is_the_evaluation_registry():

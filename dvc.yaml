@@ -12,8 +12,14 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/model/mvpnet.py
+      - pipeline/model/pointnet2.py
+      - pipeline/model/pointnext.py
+      - pipeline/model/registry.py
+      - pipeline/model/resnet.py
       - pipeline/parallel.py
       - pipeline/render.py
+      - pipeline/rng.py
       - pipeline/sim
       - pipeline/views.py
       - ${objects.mesh_dir}
@@ -42,8 +48,14 @@ stages:
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
       - pipeline/io.py
+      - pipeline/model/mvpnet.py
+      - pipeline/model/pointnet2.py
+      - pipeline/model/pointnext.py
+      - pipeline/model/registry.py
+      - pipeline/model/resnet.py
       - pipeline/parallel.py
       - pipeline/quality
+      - pipeline/rng.py
       - pipeline/scoring.py
       - pipeline/sim/catalog.py
       - ${objects.mesh_dir}
@@ -70,9 +82,15 @@ stages:
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
       - pipeline/io.py
+      - pipeline/model/mvpnet.py
+      - pipeline/model/pointnet2.py
+      - pipeline/model/pointnext.py
+      - pipeline/model/registry.py
+      - pipeline/model/resnet.py
       - pipeline/optimum.py
       - pipeline/parallel.py
       - pipeline/quality
+      - pipeline/rng.py
       - pipeline/scoring.py
     params:
       - optimum
@@ -94,8 +112,14 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/model/mvpnet.py
+      - pipeline/model/pointnet2.py
+      - pipeline/model/pointnext.py
+      - pipeline/model/registry.py
+      - pipeline/model/resnet.py
       - pipeline/parallel.py
       - pipeline/render.py
+      - pipeline/rng.py
       - pipeline/sim
       - pipeline/views.py
       - ${objects.mesh_dir}
@@ -126,7 +150,13 @@ stages:
       - pipeline/geometry.py
       - pipeline/inference.py
       - pipeline/io.py
-      - pipeline/model
+      - pipeline/model/loss.py
+      - pipeline/model/mvpnet.py
+      - pipeline/model/pointnet2.py
+      - pipeline/model/pointnext.py
+      - pipeline/model/registry.py
+      - pipeline/model/resnet.py
+      - pipeline/sim/camera.py
       - pipeline/training.py
     params:
       - seed
@@ -164,10 +194,12 @@ stages:
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
       - pipeline/model/pointnext.py
+      - pipeline/model/registry.py
       - pipeline/model/resnet.py
       - pipeline/parallel.py
       - pipeline/quality
       - pipeline/render.py
+      - pipeline/rng.py
       - pipeline/sim
       - pipeline/views.py
       - ${objects.mesh_dir}

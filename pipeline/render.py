@@ -9,7 +9,6 @@ frame.  Objects are independent dask tasks; the parent writes the Zarr store ato
 
 from __future__ import annotations
 
-import hashlib
 import os
 import threading
 from dataclasses import dataclass
@@ -22,25 +21,20 @@ from pipeline.clouds import CloudSplitter, decode_frame
 from pipeline.config import CameraConfig, ComputeConfig, Params, RenderConfig, SceneConfig
 from pipeline.errors import MvpError
 from pipeline.geometry import voxelise
+
+# item_rng is also imported from here by pipeline/evaluation.py and two of its benchmarks: kept
+# until evaluation adopts pipeline.rng (its one home)
+from pipeline.rng import Stream, item_rng
 from pipeline.sim.camera import Intrinsics
 from pipeline.sim.catalog import CatalogObject
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def stable_int(*parts: Any) -> int:
-    """A stable 63-bit integer from strings/ints: keys for np.random.default_rng."""
-    h = hashlib.sha256("/".join(str(p) for p in parts).encode()).digest()
-    return int.from_bytes(h[:8], "little") >> 1
-
-
-def item_rng(seed: int, stage: str, *item: Any) -> np.random.Generator:
-    """Generator keyed by (seed, stage, item): independent of workers and scheduling order."""
-    return np.random.default_rng([seed, stable_int(stage, *item)])
-
-
 @dataclass
-class Observation:
+class RenderedFrame:
+    """One rendered camera frame: images only, the whole scene (no object cloud yet)."""
+
     depth: np.ndarray  # (H, W) f4 metric z-depth, metres; far plane where nothing is hit
     geom: np.ndarray  # (H, W) i4 geom id per pixel, -1 for background
     rgb: np.ndarray | None = None
@@ -130,7 +124,7 @@ class ViewRenderer:
         self.mujoco.mj_kinematics(self.model, self.data)
         self.mujoco.mj_camlight(self.model, self.data)
 
-    def render(self, pose7: np.ndarray) -> Observation:
+    def render(self, pose7: np.ndarray) -> RenderedFrame:
         mj = self.mujoco
         self.set_camera(pose7)
         self._gl.make_current()
@@ -162,7 +156,7 @@ class ViewRenderer:
             mj.mjr_render(self._rect, scn, self._ctx)
             mj.mjr_readPixels(self._rgb_buf, None, self._rect, self._ctx)
             rgb = self._rgb_buf[::-1].copy()
-        return Observation(depth=depth, geom=geom, rgb=rgb)
+        return RenderedFrame(depth=depth, geom=geom, rgb=rgb)
 
 
 def fixed_rows(points: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
@@ -188,7 +182,7 @@ def split_observations_reference(
     """Object and scene clouds (camera frame, unpadded) and object masks of B views, in numpy:
     the specification of :func:`split_observations`, which computes the same bytes compiled.
 
-    ``depth``, ``geom``: (B, H, W) as :class:`Observation`; ``centres_cam``: (B, 3) the object
+    ``depth``, ``geom``: (B, H, W) as :class:`RenderedFrame`; ``centres_cam``: (B, 3) the object
     centre in each camera.  The object cloud holds every object pixel, in row-major pixel order.
     The scene cloud (non-object pixels within ``render.scene_radius_m`` of the centre) is
     voxelised at ``render.scene_voxel_m`` with :func:`pipeline.geometry.voxelise`, and
@@ -310,7 +304,7 @@ def _pixel_offsets(K: Intrinsics, shape: tuple[int, int], s: int):
 
 
 def split_observation(
-    obs: Observation,
+    obs: RenderedFrame,
     K: Intrinsics,
     object_geoms: np.ndarray,
     centre_cam: np.ndarray,
@@ -357,7 +351,7 @@ def render_object(obj: CatalogObject, params: Params) -> dict[str, Any]:
     cfg = params.render
     pose = canonical_pose(obj, params.scene, params.camera)
     lay = Layout.from_config(params.scene)
-    rng = item_rng(params.seed, "render", obj.object_id)
+    rng = item_rng(params.seed, Stream.RENDER, obj.object_id)
     positions = sample_positions(cfg.n_views, pose[:3], params.views, lay, rng)
     poses = camera_poses(positions, pose[:3])
     model = build_spec(params.scene, params.camera, [Placement(obj, pose[:3], pose[3:])]).compile()

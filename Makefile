@@ -51,7 +51,7 @@ LOCK_ARGS = pyproject.toml scripts/lock-build.in --extra dev --generate-hashes \
 	--find-links $(FIND_LINKS) --no-emit-find-links --custom-compile-command 'make lock'
 
 lock: $(STAMP)
-	uv pip compile $(LOCK_ARGS) $(if $(UPGRADE),--upgrade) -o $(LOCK)
+	uv pip compile --quiet $(LOCK_ARGS) $(if $(UPGRADE),--upgrade) -o $(LOCK)
 
 # Meet the next release before users do: the newest versions within pyproject's ranges, in a
 # scratch venv, with `make test-fast`'s tests; prints what would change against the lock.

@@ -141,4 +141,5 @@ def main() -> dict:
 
 
 if __name__ == "__main__":
+    bench.parser(__doc__, sets=False).parse_args()  # --help; no options
     bench.emit(main())

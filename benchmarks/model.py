@@ -182,4 +182,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    bench.parser(__doc__, sets=False).parse_args()  # --help; no options
     main()

@@ -93,4 +93,5 @@ def main(n_render: int = 10, n_score: int = 10) -> dict:
 
 
 if __name__ == "__main__":
+    bench.parser(__doc__, sets=False).parse_args()  # --help; no options
     bench.emit(main())

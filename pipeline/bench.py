@@ -91,10 +91,15 @@ def load_bench_params(path: Path | str = "params.yaml", sets: Iterable[str] = ()
     return with_overrides(load_params(path), sets)
 
 
-def parser(doc: str | None, workers: int | None = None) -> argparse.ArgumentParser:
-    """An argument parser with the shared options: ``--set`` always, ``--workers`` when the
-    benchmark runs stage code on a scheduler (``workers`` = its default)."""
+def parser(
+    doc: str | None, workers: int | None = None, *, sets: bool = True
+) -> argparse.ArgumentParser:
+    """An argument parser with the shared options: ``--set`` unless the benchmark reads no
+    params (``sets=False``; it then takes only ``--help``), ``--workers`` when it runs stage
+    code on a scheduler (``workers`` = its default)."""
     ap = argparse.ArgumentParser(description=(doc or "").strip().split("\n")[0])
+    if not sets:
+        return ap
     ap.add_argument(
         "--set",
         action="append",

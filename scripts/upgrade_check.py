@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -34,12 +35,16 @@ def main() -> int:
         "--scratch", type=Path, default=None, help="scratch folder (default: a temp dir)"
     )
     ap.add_argument("--no-tests", action="store_true", help="only print what would change")
+    ap.add_argument(
+        "--lock", type=Path, default=REPO / "requirements.lock", help="the lock to compare with"
+    )
     args = ap.parse_args()
     scratch = args.scratch or Path(tempfile.mkdtemp(prefix="mvp-upgrade-"))
     scratch.mkdir(parents=True, exist_ok=True)
     new_lock = scratch / "requirements.lock"
+    uv = shutil.which("uv") or str(Path(sys.executable).with_name("uv"))  # the locked uv
     compile_cmd = [
-        "uv", "pip", "compile", "pyproject.toml", "scripts/lock-build.in", "--extra", "dev",
+        uv, "pip", "compile", "pyproject.toml", "scripts/lock-build.in", "--extra", "dev",
         "--generate-hashes", "--upgrade", "--python-version", "3.11",
         "--python-platform", "x86_64-manylinux_2_36", "--find-links", args.find_links,
         "--no-emit-find-links", "-o", str(new_lock), "--quiet",
@@ -47,11 +52,11 @@ def main() -> int:
     if run(compile_cmd, cwd=REPO).returncode != 0:
         print("upgrade-check: the newest resolution failed (see above)")
         return 1
-    old = lockfile.read_pins((REPO / "requirements.lock").read_text())
+    old = lockfile.read_pins(args.lock.read_text())
     new = lockfile.read_pins(new_lock.read_text())
     changes = [(n, old.get(n, "-"), new.get(n, "-")) for n in sorted(old | new)]
     changes = [c for c in changes if c[1] != c[2]]
-    print(f"upgrade-check: {len(changes)} of {len(new)} packages would change:")
+    print(f"upgrade-check: {len(changes)} of {len(new)} packages would change against {args.lock}:")
     for name, a, b in changes:
         print(f"  {name}: {a} -> {b}")
     if args.no_tests or not changes:

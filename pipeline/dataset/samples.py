@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -155,6 +156,43 @@ def object_pose(params: Params, rest: np.ndarray, scale: float, obj, rng) -> np.
     return np.concatenate([xy, [z], q])
 
 
+def draw_distractors(
+    params: Params,
+    others: Sequence[int],
+    rest_of: Callable[[int], np.ndarray],
+    obj_of: Callable[[int], Any],
+    rng: np.random.Generator,
+) -> list[tuple[int, np.ndarray]]:
+    """The distractors beside a target: ``min(samples.distractors, len(others))`` draws of
+    (candidate index, pose (7,) world) from ``others`` (with replacement), alternately left and
+    right of the target's slot (x +-9 cm, +2 cm per pair) and up to 5 cm deeper (y), each an
+    :func:`object_pose` at scale 1.  The one drawer of the samples stage and the evaluation
+    (same draws from the same generator state, in the same order).
+
+    rest_of(k): (7,) canonical resting pose of candidate ``k``; obj_of(k): its catalog object.
+    """
+    out = []
+    for d in range(min(params.samples.distractors, len(others))):
+        k = others[int(rng.integers(len(others)))]
+        side = -1.0 if d % 2 == 0 else 1.0
+        dpose = object_pose(params, rest_of(k), 1.0, obj_of(k), rng)
+        dpose[0] += side * (0.09 + 0.02 * (d // 2))
+        dpose[1] += rng.uniform(0.0, 0.05)
+        out.append((k, dpose))
+    return out
+
+
+def initial_camera(centre: np.ndarray, params: Params, layout, rng: np.random.Generator) -> np.ndarray:
+    """(7,) initial camera (world, OpenCV): an admissible position around ``centre`` (world,
+    metres) facing it, then random minor orientation offsets (``samples.rot_offset_deg``).  The
+    one drawer of the samples stage and the evaluation."""
+    from pipeline.views import camera_poses, perturb_orientation, sample_positions
+
+    cam = camera_poses(sample_positions(1, centre, params.views, layout, rng), centre)[0]
+    cam[3:] = perturb_orientation(cam[3:], params.samples.rot_offset_deg, rng)
+    return cam
+
+
 def depth_noise(depth: np.ndarray, mask_any: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """D435-like noise: sigma grows with z^2 (~1 mm at 0.5 m), and dropout at depth edges."""
     z = depth.astype(np.float64)
@@ -171,7 +209,7 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
     from pipeline.dataset.preprocess import preprocess_observation, resize_rgb
     from pipeline.sim.camera import Intrinsics, backproject
     from pipeline.sim.layout import Layout
-    from pipeline.views import admissible, camera_poses, perturb_orientation, sample_positions
+    from pipeline.views import admissible
 
     cfg = params.samples
     lay = Layout.from_config(params.scene)
@@ -190,22 +228,16 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
             rejected["optimum_inadmissible"] += 1
             continue
         bodies = {pool.body_of[(j, s_i)]: pose}
-        # distractors: other pool objects beside the target, inside the compartment
         others = [k for k in range(n_obj) if k != j]
-        for d in range(min(cfg.distractors, len(others))):
-            k = others[int(rng.integers(len(others)))]
-            side = -1.0 if d % 2 == 0 else 1.0
-            dpose = object_pose(params, pool.rest[k], 1.0, pool.objects[k], rng)
-            dpose[0] += side * (0.09 + 0.02 * (d // 2))
-            dpose[1] += rng.uniform(0.0, 0.05)
+        for k, dpose in draw_distractors(
+            params, others, lambda k: pool.rest[k], lambda k: pool.objects[k], rng
+        ):
             bodies.setdefault(pool.body_of[(k, len(pool.levels) // 2)], dpose)
         pool.place(bodies)
         # lighting and colours from their own stream: switching samples.rgb on leaves every
         # other array byte-identical
         pool.appearance(cfg, item_rng(params.seed, "samples-appearance", index, attempt))
-        cam_pos = sample_positions(1, pose[:3], params.views, lay, rng)
-        cam = camera_poses(cam_pos, pose[:3])[0]
-        cam[3:] = perturb_orientation(cam[3:], cfg.rot_offset_deg, rng)
+        cam = initial_camera(pose[:3], params, lay, rng)
         obs = pool.renderer.render(cam)
         mask = np.isin(obs.geom, pool.geoms[pool.body_of[(j, s_i)]])
         if mask.sum() < MIN_MASK_PIXELS:

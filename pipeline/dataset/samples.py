@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.config import ComputeConfig, Params
+from pipeline.dataset.preprocess import MIN_MASK_PIXELS
 from pipeline.errors import MvpError
 from pipeline.geometry import (
     best_position,
@@ -38,9 +39,8 @@ from pipeline.geometry import (
     target_orientation,
     yaw_quat,
 )
-from pipeline.render import item_rng
+from pipeline.rng import Stream, item_rng
 
-MIN_MASK_PIXELS = 10
 PARK_Z = -5.0
 
 
@@ -217,7 +217,7 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
     rejected: Counter = Counter()
     n_obj = len(pool.objects)
     for attempt in range(cfg.max_draws):
-        rng = item_rng(params.seed, "samples", index, attempt)
+        rng = item_rng(params.seed, Stream.SAMPLES, index, attempt)
         j = int(rng.integers(n_obj))
         s_i = int(rng.integers(len(pool.levels)))
         obj = pool.objects[j]
@@ -236,7 +236,7 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         pool.place(bodies)
         # lighting and colours from their own stream: switching samples.rgb on leaves every
         # other array byte-identical
-        pool.appearance(cfg, item_rng(params.seed, "samples-appearance", index, attempt))
+        pool.appearance(cfg, item_rng(params.seed, Stream.SAMPLES_APPEARANCE, index, attempt))
         cam = initial_camera(pose[:3], params, lay, rng)
         obs = pool.renderer.render(cam)
         mask = np.isin(obs.geom, pool.geoms[pool.body_of[(j, s_i)]])
@@ -271,7 +271,7 @@ def split_indices(params: Params) -> dict[str, np.ndarray]:
     """Global sample indices of each split (9:1 by sample by default), sorted."""
     n = params.samples.count
     n_test = int(round(n * params.samples.test_fraction))
-    perm = item_rng(params.seed, "samples", "split").permutation(n)
+    perm = item_rng(params.seed, Stream.SAMPLES, Stream.SPLIT).permutation(n)
     return {"train": np.sort(perm[n_test:]), "test": np.sort(perm[:n_test])}
 
 

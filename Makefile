@@ -6,7 +6,7 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export MUJOCO_GL := egl
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup repro paper ablations test test-fast lint bench
+.PHONY: setup repro paper ablations results test test-fast lint bench
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	./scripts/setup.sh
@@ -25,6 +25,14 @@ ABLATION_ARGS ?= --set 'evaluate.detectors=[antipodal]' --set evaluate.declutter
 
 ablations: $(STAMP)  ## the paper's ablations (Tables II-VII) as dvc experiments -> reports/ablations.md
 	python scripts/ablations.py $(ABLATION_ARGS)
+
+# the evaluation at power (not a DVC stage): results.* paired trials per group on the cached model,
+# optima and samples of the last `dvc repro` -> metrics/results.json, reports/results.md,
+# plots/results/ (RESULTS_ARGS: e.g. --params profiles/... or --trials N)
+RESULTS_ARGS ?=
+
+results: $(STAMP)  ## the README's headline tables (~1 h on 2 cores at results.trials = 320)
+	mvp results --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/results.json --report reports/results.md --plots plots/results $(RESULTS_ARGS)
 
 test: $(STAMP)
 	pytest -q

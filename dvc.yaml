@@ -111,11 +111,18 @@ stages:
           cache: false
 
   evaluate:
-    cmd: mvp evaluate --checkpoint models/mvpnet.pt --optima data/optima.json --metrics metrics/evaluate.json --report reports/evaluate.md --plots plots/evaluate --params params.yaml
+    cmd: mvp evaluate --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/evaluate.json --report reports/evaluate.md --plots plots/evaluate --params params.yaml
     deps:
       - models/mvpnet.pt
       - data/optima.json
-      - pipeline/evaluation.py
+      - data/samples.zarr
+      - pipeline/evaluation
+      - stages/evaluate.py
+      - stages/_common.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/parallel.py
+      - pipeline/dataset/schema.py
       - pipeline/metrics.py
       - pipeline/grasps
       - pipeline/quality

@@ -105,6 +105,11 @@ evaluate:
   correlation_views: 200
   declutter_rounds: 10
   detectors: [antipodal, tsdf]
+  novel_mesh_dir: null    # a folder of .obj/.stl to evaluate as the novel group (null: catalog's)
+results:                  # `make results` (not a DVC stage): the evaluation at power
+  trials: 320             # paired trials per group: ±4 SR-5 points against initial
+  oracle_views: 16
+  bootstrap: 4000
 compute:
   scheduler: local
   workers: 2

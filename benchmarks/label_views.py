@@ -9,9 +9,11 @@ target is observed and grasped (antipodal detector, top 5 executed in MuJoCo) fr
 * ``initial``: the trial's initial camera;
 * ``top{M}``: the label view, i.e. Eq. 1 applied to the optimum that ``pipeline.optimum`` extracts
   from ``data/views`` + ``data/scores`` with ``optimum.top_m = M`` (clamped into the admissible
-  region, aimed at the object) -- what MVPNet is trained to reach;
+  region, aimed at the object as estimated from the initial view) -- what MVPNet is trained to
+  reach: the evaluation's ``label`` relook (``pipeline.evaluation.relook``), same protocol;
 * ``best1``: the same with the single best-scored view as the optimum;
-* ``heuristic`` and ``oracle16`` (16 random views scored with the quality function, the best).
+* ``heuristic`` and ``oracle16`` (16 random views scored with the quality function, the best),
+  the evaluation's own relooks (no true pose: region and aim from the estimated centre).
 
 It prints SR-5 per view with the paired-bootstrap 95 % interval of the difference to
 ``initial``; the last line is a JSON object.  This is what showed that clustering the top 64 of
@@ -21,7 +23,6 @@ It prints SR-5 per view with the paired-bootstrap 95 % interval of the differenc
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import sys
@@ -64,59 +65,35 @@ def label_positions() -> dict[str, dict[str, list | None]]:
 
 
 def _trial(args: tuple) -> dict[str, list[bool]]:
+    """One evaluation trial: initial, heuristic and the oracle (the evaluation's own relooks),
+    then each label variant as the evaluation's ``label`` relook (Eq. 1 at the true pose,
+    clamped and aimed with the centre estimated from the initial view)."""
+    import dataclasses
+
     from pipeline import evaluation as E
-    from pipeline.geometry import best_position
-    from pipeline.quality import check_scores, get_quality
-    from pipeline.render import item_rng
-    from pipeline.views import camera_poses, sample_positions
 
     job, labels, group, i = args
-    params = job.params
-    detect = E.resolve_detectors(["antipodal"])["antipodal"]
-    execute = E._default_executor()
-    quality = get_quality(params.scoring.quality)
-    _, placements, rng = E.draw_scene(job, group, i)
-    obj, scale = placements[0].obj, placements[0].scale
-    world = E.World(params, placements)
-    out: dict[str, list[bool]] = {}
-    try:
-        lay = world.layout
-        pose0 = world.pose(0)
-        centre = pose0[:3]
-        cam0 = E.initial_camera(centre, params, lay, rng)
-        sub = functools.partial(item_rng, params.seed, "evaluate", group, i)
-
-        def grasp(name: str, pose: np.ndarray) -> None:
-            view = world.observe(pose)
-            g = detect(view, sub("detect", "antipodal", name), params)
-            out[name] = [ok for ok, _ in world.execute(view, g, params.evaluate.top_n, execute)]
-
-        grasp("initial", cam0)
-        for name, p in labels[obj.object_id].items():
-            if p is not None:
-                t_best = best_position(centre, pose0[3:], np.asarray(p))
-                pos, _ = E.clamp_to_region(t_best, centre, params.views, lay, sub("label", name))
-                grasp(name, E.aimed_pose(pos, centre))
-        grasp("heuristic", E.aimed_pose(E.heuristic_position(centre, params.views, lay), centre))
-        cands = camera_poses(sample_positions(16, centre, params.views, lay, sub("oracle")), centre)
-        q = []
-        for k, p in enumerate(cands):
-            view = world.observe(p)
-            if len(view.obj_points) == 0:
-                q.append(0.0)
-                continue
-            qv = E._quality_view(view, world, job, obj, scale, pose0, 100 + k)
-            s = quality(qv, sub("quality", 100 + k), params.scoring)
-            q.append(float(np.mean(check_scores(s, qv, params.scoring))))
-        grasp("oracle16", cands[int(np.argmax(q))])
-    finally:
-        world.close()
+    det = {"antipodal": E.DETECTORS["antipodal"]}
+    base = E.run_trial(job, group, i, det, methods=("initial", "heuristic", "oracle"))
+    out = {m: v.outcomes["antipodal"] for m, v in base.views.items()}
+    out["oracle16"] = out.pop("oracle")
+    for name, p in labels[base.object_id].items():
+        if p is None:
+            continue
+        variant = dataclasses.replace(
+            job, optima={base.object_id: {"status": "ok", "position": list(p)}}
+        )
+        r = E.run_trial(variant, group, i, det, methods=("initial", "label"))
+        assert r.views["initial"].outcomes == base.views["initial"].outcomes  # same trial
+        out[name] = r.views["label"].outcomes["antipodal"]
     return out
 
 
 def main() -> None:
     from pipeline import evaluation as E
+    from pipeline.metrics import counts_from_outcomes, paired_bootstrap, sr5
     from pipeline.parallel import map_items
+    from pipeline.rng import item_rng
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=60)
@@ -124,16 +101,16 @@ def main() -> None:
     ap.add_argument("--group", default="similar", choices=["similar", "novel"])
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
-    optima = json.loads(Path("data/optima.json").read_text())
-    optima = optima.get("objects", optima)
-    job = E.prepare_job(PARAMS, "models/mvpnet.pt", optima, ".")
+    ev = PARAMS.evaluate.model_copy(update={"detectors": ("antipodal",), "oracle_views": 16})
+    job = E.prepare_job(
+        PARAMS.model_copy(update={"evaluate": ev}), "models/mvpnet.pt", {}, ".", results_mode=True
+    )
     labels = label_positions()
     tasks = [(job, labels, a.group, i) for i in range(a.start, a.start + a.trials)]
     compute = ComputeConfig(
         scheduler="local" if a.workers > 1 else "synchronous", workers=max(1, a.workers)
     )
     res = map_items(_trial, tasks, compute, desc="label views")
-    rng = np.random.default_rng(0)
     result: dict = {
         "trials": a.trials,
         "group": a.group,
@@ -141,17 +118,19 @@ def main() -> None:
         "sr5": {},
         "diff_ci": {},
     }
+    top_n = PARAMS.evaluate.top_n
     for name in res[0]:
         rows = [r for r in res if name in r and "initial" in r]
-        sr5 = np.array([sum(r[name]) / 5 for r in rows])
-        d = sr5 - np.array([sum(r["initial"]) / 5 for r in rows])
-        boot = d[rng.integers(0, len(d), (2000, len(d)))].mean(axis=1)
-        lo, hi = np.percentile(boot, [2.5, 97.5])
-        result["sr5"][name] = round(100 * float(sr5.mean()), 1)
-        result["diff_ci"][name] = [round(100 * float(x), 1) for x in (d.mean(), lo, hi)]
+        base = counts_from_outcomes([r["initial"] for r in rows], top_n)
+        c = counts_from_outcomes([r[name] for r in rows], top_n)
+        d = paired_bootstrap(
+            base, c, item_rng(PARAMS.seed, "label_views", "bootstrap", name), 2000
+        )["sr5"]
+        result["sr5"][name] = round(sr5(c), 1)
+        result["diff_ci"][name] = [round(x, 1) for x in (d.diff, d.low, d.high)]
         print(
-            f"{name:10s} SR-5 {100 * sr5.mean():5.1f}  vs initial {100 * d.mean():+5.1f} "
-            f"[{100 * lo:+.1f}, {100 * hi:+.1f}]  n={len(rows)}"
+            f"{name:10s} SR-5 {sr5(c):5.1f}  vs initial {d.diff:+5.1f} "
+            f"[{d.low:+.1f}, {d.high:+.1f}]  n={len(rows)}"
         )
     print(json.dumps(result))
 

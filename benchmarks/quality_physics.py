@@ -32,37 +32,35 @@ from pipeline.config import ComputeConfig, load_params  # noqa: E402
 
 
 def trial_views(args: tuple) -> list[dict]:
-    """Quality, top-N outcomes and reasons of ``n_views`` random views of one trial draw."""
+    """Quality, top-N outcomes and reasons of ``n_views`` random views of one trial draw.
+
+    The protocol of the evaluation's oracle: the trial's initial camera is observed, the views
+    are drawn around (and look at) the centre estimated from it, and each is scored by the
+    evaluation's scoring loop (``pipeline.evaluation.relook.score_view``)."""
     from pipeline import evaluation as ev
-    from pipeline.quality import check_scores, get_quality
-    from pipeline.render import item_rng
+    from pipeline.dataset.samples import initial_camera
+    from pipeline.quality import get_quality
+    from pipeline.rng import item_rng
     from pipeline.views import camera_poses, sample_positions
 
     job, group, trial, n_views = args
     params = job.params
-    _, placements, _ = ev.draw_scene(job, group, trial)
+    _, placements, rng = ev.draw_scene(job, group, trial)
     obj, scale = placements[0].obj, placements[0].scale
     world = ev.World(params, placements)
     quality = get_quality(params.scoring.quality)
     detect = ev.DETECTORS["antipodal"]
-    execute = ev._default_executor()
+    execute = ev.default_executor()
     sub = functools.partial(item_rng, params.seed, "quality_physics", group, trial)
     out = []
     try:
-        centre = world.centre(0)
         pose0 = world.pose(0)
-        pos = sample_positions(n_views, centre, params.views, world.layout, sub("views"))
-        for k, cam in enumerate(camera_poses(pos, centre)):
+        cam0 = initial_camera(pose0[:3], params, world.layout, rng)
+        seen_c = ev.estimated_centre(world.observe(cam0), params)
+        pos = sample_positions(n_views, seen_c, params.views, world.layout, sub("views"))
+        for k, cam in enumerate(camera_poses(pos, seen_c)):
             view = world.observe(cam)
-            if len(view.obj_points) == 0:
-                q = 0.0
-            else:
-                qv = ev._quality_view(view, world, job, obj, scale, pose0, k)
-                q = float(
-                    np.mean(
-                        check_scores(quality(qv, sub("q", k), params.scoring), qv, params.scoring)
-                    )
-                )
+            q = ev.score_view(view, world, obj, scale, pose0, quality, sub("q", k), params, k)
             g = detect(view, sub("d", k), params)
             done = world.execute(view, g, params.evaluate.top_n, execute)
             out.append(
@@ -117,7 +115,7 @@ def main() -> None:
     from pipeline import evaluation as ev
 
     params = with_overrides(load_params("params.yaml"), a.set)
-    cat = ev._catalog(params.objects.model_dump_json(), ".")
+    cat = ev.eval_catalog(params, ".")
     groups = {g: tuple(i for i, o in enumerate(cat) if o.group == g) for g in ev.GROUPS}
     job = ev.Job(params, "", ".", {}, groups, 0, cat)  # no checkpoint: no model involved
     compute = ComputeConfig(

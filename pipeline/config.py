@@ -230,6 +230,22 @@ class EvaluateConfig(_Section):
     correlation_views: int = Field(200, ge=10)
     declutter_rounds: int = Field(10, ge=0)
     detectors: tuple[str, ...] = ("antipodal", "tsdf")
+    novel_mesh_dir: str | None = Field(
+        None,
+        description="folder of .obj/.stl meshes evaluated as the novel group (scaled by "
+        "objects.mesh_scale); null = the catalog's novel split",
+    )
+
+
+class ResultsConfig(_Section):
+    """``make results`` / ``mvp results``: the evaluation at power on the cached model.
+
+    Never a DVC param (``results`` is not a stage): the evaluate settings apply, with these
+    overrides; no decluttering, no quality scoring of the methods' views (no correlation)."""
+
+    trials: int = Field(320, ge=1, description="paired trials per group (±4 SR-5 points)")
+    oracle_views: int = Field(16, ge=1, description="the oracle's scored candidate views")
+    bootstrap: int = Field(4000, ge=100)
 
 
 class ComputeConfig(_Section):
@@ -262,6 +278,7 @@ SECTIONS: dict[str, type[_Section]] = {
     "model": ModelConfig,
     "train": TrainConfig,
     "evaluate": EvaluateConfig,
+    "results": ResultsConfig,
     "compute": ComputeConfig,
 }
 
@@ -279,6 +296,7 @@ class Params(_Section):
     model: ModelConfig = ModelConfig()
     train: TrainConfig = TrainConfig()
     evaluate: EvaluateConfig = EvaluateConfig()
+    results: ResultsConfig = ResultsConfig()
     compute: ComputeConfig = ComputeConfig()
 
 

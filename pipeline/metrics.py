@@ -118,6 +118,49 @@ def paired_bootstrap(
     return out
 
 
+def _check_paired(counts: Sequence[TrialCounts], resamples: int) -> int:
+    n = len(counts[0].c1)
+    if n == 0 or any(len(c.c1) != n for c in counts):
+        raise MvpError(
+            "paired bootstrap needs the same non-zero number of trials for every method "
+            f"(got {[len(c.c1) for c in counts]}); evaluate them on the same trials"
+        )
+    if len({c.top_n for c in counts}) != 1:
+        raise MvpError(f"top_n differs ({[c.top_n for c in counts]}); use one evaluate.top_n")
+    if resamples < 1:
+        raise MvpError(f"resamples={resamples}: set evaluate.bootstrap >= 100")
+    return n
+
+
+def paired_share(
+    base: TrialCounts,
+    method: TrialCounts,
+    reference: TrialCounts,
+    rng: np.random.Generator,
+    resamples: int = 2000,
+) -> PairedDiff | None:
+    """The share (%) of a reference's SR-5 gain that a method realises, with an interval.
+
+    share = mean(method.c5 - base.c5) / mean(reference.c5 - base.c5) x 100 over the same trials;
+    the interval is the 2.5 / 97.5 % percentile of the ratio over paired resamples (the same
+    trial indices for numerator and denominator).  Resamples whose reference gain is <= 0 make
+    the ratio meaningless; they count as -inf / +inf by the numerator's sign, so a reference
+    gain indistinguishable from zero gives an unbounded interval (None when the observed
+    reference gain itself is <= 0: there is no gain to share).
+    """
+    n = _check_paired((base, method, reference), resamples)
+    num = (method.c5 - base.c5).astype(np.float64)
+    den = (reference.c5 - base.c5).astype(np.float64)
+    if den.mean() <= 0:
+        return None
+    idx = rng.integers(0, n, size=(resamples, n))  # (B, n)
+    bn, bd = num[idx].mean(axis=1), den[idx].mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(bd > 0, 100.0 * bn / bd, np.where(bn >= 0, np.inf, -np.inf))
+    lo, hi = np.percentile(ratio, [2.5, 97.5], method="nearest")  # no inf - inf
+    return PairedDiff(100.0 * float(num.mean() / den.mean()), float(lo), float(hi))
+
+
 def spearman(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Spearman rank correlation (rho, two-sided p) of two (n,) arrays, n >= 3."""
     x = np.asarray(x, dtype=np.float64)

@@ -44,6 +44,10 @@ evaluate:
   oracle_views: 4
   correlation_views: 10
   declutter_rounds: 1
+results:
+  trials: 3
+  oracle_views: 2
+  bootstrap: 200
 compute:
   scheduler: synchronous
   workers: 1

@@ -20,6 +20,7 @@ from pipeline.inference import checkpoint_payload, params_hash
 from pipeline.model.mvpnet import build_model
 from pipeline.sim.layout import Layout
 from pipeline.views import admissible
+from tests.samples_fixture import write_synthetic_samples
 
 WIN, LOSE = 0.071, 0.02  # scripted widths: the fake executor succeeds iff width > 0.05
 
@@ -80,9 +81,26 @@ def constant_quality(view, rng, cfg):
     return np.full(cfg.repeats, 0.5)
 
 
+LABEL_P_OBJ = [0.0, -0.42, 0.18]  # an admissible optimum in the object frame (toy catalog)
+WORLD_OFFSET = (0.05, -0.40, 0.20)
+
+
+def full_job(p, ck):
+    """A job where every method applies: an Eq. 1 optimum for every object and a training
+    offset (``label`` and ``world_mean`` otherwise stay absent)."""
+    cat = ev.eval_catalog(p)
+    optima = {o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in cat}
+    return ev.prepare_job(p, ck, optima, world_offset=WORLD_OFFSET)
+
+
+def fresh(r):
+    """The views of a trial that were rendered, detected and executed (not shared)."""
+    return [m for m, v in r.views.items() if v.shared_with is None]
+
+
 def test_sr_arithmetic_through_the_trial_loop(setup):
     p, ck = setup(evaluate__trials=2, evaluate__oracle_views=2, evaluate__declutter_rounds=0)
-    job = ev.prepare_job(p, ck, {})
+    job = full_job(p, ck)
     dets = {
         "antipodal": scripted([WIN, LOSE, WIN, WIN, LOSE, WIN]),  # top-5: c1 = 1, c5 = 3
         "tsdf": scripted([LOSE, WIN]),  # only two candidates: c1 = 0, c5 = 1 (of 5)
@@ -92,7 +110,12 @@ def test_sr_arithmetic_through_the_trial_loop(setup):
         for i in range(2):
             exe = ScriptedExecutor()
             r = ev.run_trial(job, g, i, dets, exe, constant_quality)
-            assert len(exe.calls) == len(ev.METHODS) * (5 + 2)
+            assert set(r.views) == set(ev.METHODS)
+            # methods that land on the same pose share its grasps; every other view executes
+            assert len(exe.calls) == len(fresh(r)) * (5 + 2)
+            for v in r.views.values():
+                if v.shared_with is not None:
+                    np.testing.assert_array_equal(v.cam_pose, r.views[v.shared_with].cam_pose)
             # grasp poses reach physics in the world frame: identity in the camera = the camera
             T0 = exe.calls[0][0]
             np.testing.assert_allclose(T0[:3, 3], r.views["initial"].cam_pose[:3], atol=1e-9)
@@ -113,7 +136,7 @@ def test_sr_arithmetic_through_the_trial_loop(setup):
 
 def test_same_seed_same_trials_in_any_order(setup):
     p, ck = setup(evaluate__oracle_views=2)
-    job = ev.prepare_job(p, ck, {})
+    job = full_job(p, ck)
     j1, pl1, _ = ev.draw_scene(job, "similar", 0)
     j2, pl2, _ = ev.draw_scene(job, "similar", 0)
     assert j1 == j2 and np.array_equal(pl1[0].pos, pl2[0].pos)
@@ -137,7 +160,7 @@ def test_relooks_use_the_estimated_centre_not_the_true_pose(setup, monkeypatch):
     """Random, heuristic and oracle cameras look at the centre estimated from the initial cloud
     (what the robot sees), which is also the centre of MVPNet's admissible region."""
     p, ck = setup(evaluate__oracle_views=2)
-    job = ev.prepare_job(p, ck, {})
+    job = full_job(p, ck)
     seen = []
     estimate = ev.estimated_centre
 
@@ -145,7 +168,7 @@ def test_relooks_use_the_estimated_centre_not_the_true_pose(setup, monkeypatch):
         seen.append((view.cam_pose.copy(), estimate(view, params)))
         return seen[-1][1]
 
-    monkeypatch.setattr(ev, "estimated_centre", spy)
+    monkeypatch.setattr(ev.relook, "estimated_centre", spy)
     dets = {"antipodal": scripted([WIN]), "tsdf": scripted([LOSE])}
     r = ev.run_trial(job, "similar", 0, dets, ScriptedExecutor(), constant_quality)
     assert len(seen) == 1
@@ -153,7 +176,7 @@ def test_relooks_use_the_estimated_centre_not_the_true_pose(setup, monkeypatch):
     np.testing.assert_array_equal(cam0, r.views["initial"].cam_pose)
     truth = ev.draw_scene(job, "similar", 0)[1][0].pos
     assert np.linalg.norm(c - truth) > 1e-4  # estimated from the seen surface, not the pose
-    for m in ("random", "heuristic", "oracle"):
+    for m in ("random", "heuristic", "oracle", "label", "world_mean"):
         pose = r.views[m].cam_pose
         axis = quat_to_matrix(pose[3:])[:, 2]
         off = c - pose[:3]
@@ -199,7 +222,7 @@ def test_clamp_and_heuristic_stay_admissible(setup):
 def test_bad_checkpoint_or_detector_fails_before_any_trial(setup, tmp_path, monkeypatch):
     p, ck = setup()
     ran = []
-    monkeypatch.setattr(ev, "_task", lambda args: ran.append(args))
+    monkeypatch.setattr(ev.run, "_task", lambda args: ran.append(args))
     compute = p.compute
     with pytest.raises(MvpError, match="no checkpoint"):
         ev.evaluate(p, tmp_path / "missing.pt", {}, compute)
@@ -227,7 +250,11 @@ def test_stage_end_to_end_on_a_tiny_profile(setup, tmp_path, params_file):
     p = load_params(params)
     ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
     optima = tmp_path / "optima.json"
-    optima.write_text("{}")
+    cat = ev.eval_catalog(p)
+    optima.write_text(
+        json.dumps({o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in cat})
+    )
+    samples = write_synthetic_samples(tmp_path / "samples.zarr", 4, 1)
     out = tmp_path / "out"
     args = [
         "evaluate",
@@ -235,6 +262,8 @@ def test_stage_end_to_end_on_a_tiny_profile(setup, tmp_path, params_file):
         str(ck),
         "--optima",
         str(optima),
+        "--samples",
+        str(samples),
         "--params",
         str(params),
         "--metrics",
@@ -260,7 +289,8 @@ def test_stage_end_to_end_on_a_tiny_profile(setup, tmp_path, params_file):
     report = (out / "evaluate.md").read_text()
     assert "| antipodal | **Optimized (MVPNet)** |" in report and "Table VIII" in report
     pngs = sorted(x.name for x in (out / "plots").iterdir())
-    assert pngs == ["novel_000.png", "similar_000.png"]
+    assert [x for x in pngs if not x.startswith("fig_")] == ["novel_000.png", "similar_000.png"]
+    assert set(ev.report.FIGURES) <= set(pngs)
     assert not list(out.glob(".*tmp*"))
 
     bad = CliRunner().invoke(app, [*args[:2], str(tmp_path / "nope.pt"), *args[3:]])

@@ -182,7 +182,9 @@ def draw_distractors(
     return out
 
 
-def initial_camera(centre: np.ndarray, params: Params, layout, rng: np.random.Generator) -> np.ndarray:
+def initial_camera(
+    centre: np.ndarray, params: Params, layout, rng: np.random.Generator
+) -> np.ndarray:
     """(7,) initial camera (world, OpenCV): an admissible position around ``centre`` (world,
     metres) facing it, then random minor orientation offsets (``samples.rot_offset_deg``).  The
     one drawer of the samples stage and the evaluation."""

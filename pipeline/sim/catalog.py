@@ -278,3 +278,25 @@ def _build_catalog_uncached(cfg: ObjectsConfig, repo_root: str) -> list[CatalogO
 def mesh_files(cfg: ObjectsConfig, repo_root: Path | str = ".") -> list[Path]:
     """The mesh files the catalog reads (DVC deps of the stages that load meshes)."""
     return [o.mesh_path for o in build_catalog(cfg, repo_root)]
+
+
+def folder_catalog(
+    folder: str, cfg: ObjectsConfig, group: str, key: str, repo_root: Path | str = "."
+) -> list[CatalogObject]:
+    """Every .obj/.stl mesh of ``folder`` (relative to the repo root or absolute), scaled by
+    ``objects.mesh_scale``, as objects of ``group``, sorted by file name.  A bad folder or mesh
+    raises the same :class:`MvpError` as the catalog's, prefixed with the params ``key`` that
+    named the folder (e.g. ``evaluate.novel_mesh_dir``)."""
+    root = resolve_path(folder, repo_root)
+    if not root.is_dir():
+        raise MvpError(
+            f"{key}: {root} is not a folder; give a folder of .obj/.stl meshes (relative to the "
+            "repo root or absolute), or null"
+        )
+    files = sorted(p for p in root.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+    if not files:
+        raise MvpError(f"{key}: {root} holds no .obj or .stl files")
+    try:
+        return [make_object(p, p.name, cfg.mesh_scale, group, cfg) for p in files]
+    except MvpError as err:
+        raise MvpError(f"{key}: {err}") from None

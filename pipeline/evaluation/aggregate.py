@@ -1,0 +1,199 @@
+"""Aggregation: trial results -> the metrics dict (SR per method, the deciding intervals).
+
+Shape (``metrics/evaluate.json`` and ``metrics/results.json``)::
+
+    {det: {group: {method: {sr1, sr5, travel_m, decision_s}}},
+     "ci": {det: {group: {
+         method: {sr1: {diff, low, high}, sr5: ...},         # method - initial (paired)
+         "optimized-<m>": {sr1: ..., sr5: ...},               # m in DECISIVE (paired)
+         "share_<ref>": {share, low, high, trials} | None}}}, # ref in SHARES (% of its gain)
+     "coverage": {group: {method: trials}}, "per_object": {det: {group: {object: {method: sr5}}}},
+     "correlation", "reasons", "clamps", "label_error_m", "declutter", "timing"}
+
+A method absent from a trial (``label`` without an optimum, ``world_mean`` without a training
+offset) is left out of that trial's pairs; a method absent from every trial of a group has no
+row there.  SR in %, differences in percentage points, 95 % paired-bootstrap percentile bounds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from pipeline.config import Params
+from pipeline.evaluation.relook import CLAMP_REASONS, METHODS
+from pipeline.evaluation.trial import TrialResult
+from pipeline.evaluation.world import GROUPS
+from pipeline.rng import Stream, item_rng
+
+DECISIVE = ("random", "heuristic", "world_mean", "label")  # optimized - each, paired
+SHARES = ("oracle", "label")  # the share of their gain over initial that MVPNet realises
+
+
+def method_counts(results: Sequence[TrialResult], method: str, detector: str, top_n: int):
+    from pipeline.metrics import counts_from_outcomes
+
+    return counts_from_outcomes([r.views[method].outcomes[detector] for r in results], top_n)
+
+
+def _both(rs: Sequence[TrialResult], *methods: str) -> list[TrialResult]:
+    return [r for r in rs if all(m in r.views for m in methods)]
+
+
+def _diff(boot: dict) -> dict:
+    return {k: {"diff": v.diff, "low": v.low, "high": v.high} for k, v in boot.items()}
+
+
+def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params: Params) -> dict:
+    """Metrics dict (see the module doc) from trial results and declutter rounds."""
+    from pipeline.metrics import paired_bootstrap, paired_share, spearman, sr1, sr5
+
+    ev = params.evaluate
+    out: dict[str, Any] = {}
+    ci: dict[str, Any] = {}
+    corr: dict[str, Any] = {}
+    reasons: dict[str, Any] = {}
+    per_object: dict[str, Any] = {}
+    coverage: dict[str, Any] = {}
+    for det in ev.detectors:
+        out[det], ci[det], reasons[det], per_object[det] = {}, {}, {}, {}
+        for group in GROUPS:
+            rs = [r for r in results if r.group == group]
+            if not rs:
+                continue
+            out[det][group], ci[det][group], reasons[det][group] = {}, {}, {}
+            methods = [m for m in METHODS if any(m in r.views for r in rs)]
+            coverage[group] = {m: sum(m in r.views for r in rs) for m in methods}
+
+            def stream(*name: Any, _det=det, _group=group):
+                return item_rng(params.seed, Stream.EVALUATE, "bootstrap", _det, _group, *name)
+
+            for m in methods:
+                with_m = _both(rs, m)
+                c = method_counts(with_m, m, det, ev.top_n)
+                out[det][group][m] = {
+                    "sr1": sr1(c),
+                    "sr5": sr5(c),
+                    "travel_m": float(np.mean([r.views[m].travel_m for r in with_m])),
+                    "decision_s": float(np.mean([r.views[m].decision_s for r in with_m])),
+                }
+                reasons[det][group][m] = dict(
+                    sorted(Counter(x for r in with_m for x in r.views[m].reasons[det]).items())
+                )
+                if m != "initial":
+                    pair = _both(rs, "initial", m)
+                    boot = paired_bootstrap(
+                        method_counts(pair, "initial", det, ev.top_n),
+                        method_counts(pair, m, det, ev.top_n),
+                        stream(m),
+                        ev.bootstrap,
+                    )
+                    ci[det][group][m] = _diff(boot)
+            for m in DECISIVE:
+                pair = _both(rs, "optimized", m)
+                if m not in methods or not pair:
+                    continue
+                boot = paired_bootstrap(
+                    method_counts(pair, m, det, ev.top_n),
+                    method_counts(pair, "optimized", det, ev.top_n),
+                    stream(f"optimized-{m}"),
+                    ev.bootstrap,
+                )
+                ci[det][group][f"optimized-{m}"] = _diff(boot)
+            for ref in SHARES:
+                trio = _both(rs, "initial", "optimized", ref)
+                if ref not in methods or not trio:
+                    continue
+                share = paired_share(
+                    method_counts(trio, "initial", det, ev.top_n),
+                    method_counts(trio, "optimized", det, ev.top_n),
+                    method_counts(trio, ref, det, ev.top_n),
+                    stream("share", ref),
+                    ev.bootstrap,
+                )
+                ci[det][group][f"share_{ref}"] = (
+                    None
+                    if share is None
+                    else {
+                        "share": share.diff,
+                        "low": share.low,
+                        "high": share.high,
+                        "trials": len(trio),
+                    }
+                )
+            objs: dict[str, dict[str, list[float]]] = {}
+            for r in rs:
+                for m, v in r.views.items():
+                    objs.setdefault(r.object_id, {}).setdefault(m, []).append(
+                        sum(v.outcomes[det]) / ev.top_n
+                    )
+            per_object[det][group] = {
+                o: {m: 100.0 * float(np.mean(x)) for m, x in sorted(d.items())}
+                for o, d in sorted(objs.items())
+            }
+        views = [v for r in results for v in (*r.views.values(), *r.extra)]
+        q = np.array([v.quality for v in views], dtype=np.float64)
+        s = np.array([sum(v.outcomes[det]) / ev.top_n for v in views])
+        keep = np.isfinite(q)
+        q, s = q[keep], s[keep]
+        ok = len(q) >= 3 and np.ptp(q) > 0 and np.ptp(s) > 0
+        rho, p = spearman(q, s) if ok else (float("nan"), 1.0)
+        corr[det] = {
+            "rho": None if math.isnan(rho) else rho,
+            "p": p,
+            "n_views": len(q),
+            "quality": params.scoring.quality,
+        }
+    out["ci"] = ci
+    out["coverage"] = coverage
+    out["per_object"] = per_object
+    out["correlation"] = corr
+    out["reasons"] = reasons
+    out["clamps"] = {
+        g: {
+            "clamped": sum(r.clamped for r in results if r.group == g),
+            "no_prediction": sum(not r.predicted for r in results if r.group == g),
+            "trials": sum(r.group == g for r in results),
+            "reasons": {
+                k: sum(r.clamp_reason == k for r in results if r.group == g)
+                for k in (*CLAMP_REASONS, "no_prediction")
+            },
+        }
+        for g in GROUPS
+    }
+    errs = [r.label_error_m for r in results if r.label_error_m is not None]
+    out["label_error_m"] = {"mean": float(np.mean(errs)) if errs else None, "n": len(errs)}
+    dec: dict[str, Any] = {"rounds": len(declutter)}
+    for run in ("initial", "optimized"):
+        tot: Counter = Counter()
+        for d in declutter:
+            tot.update(d[run])
+        dec[run] = {
+            **{k: int(tot[k]) for k in ("attempts", "successes", "objects", "removed")},
+            "gsr": 100.0 * tot["successes"] / tot["attempts"] if tot["attempts"] else 0.0,
+            "dr": 100.0 * tot["removed"] / tot["objects"] if tot["objects"] else 0.0,
+        }
+    out["declutter"] = dec
+    timer_keys = sorted({k for r in results for k in r.timers})
+    out["timing"] = {
+        "trials": len(results),
+        **{
+            f"mean_{k}": float(np.mean([r.timers.get(k, 0.0) for r in results])) for k in timer_keys
+        },
+    }
+    return out
+
+
+def finite(obj: Any) -> Any:
+    """JSON-safe: NaN/inf -> None (write_json refuses NaN)."""
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

@@ -1,0 +1,319 @@
+"""The evaluation at power: deciding intervals, the relook registry, label / world_mean on a toy
+world, novel meshes from any folder, and ``mvp results`` end to end on the tiny profile."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import zarr
+from typer.testing import CliRunner
+
+from pipeline import evaluation as ev
+from pipeline import metrics
+from pipeline.config import load_params
+from pipeline.errors import MvpError
+from pipeline.geometry import best_position, quat_to_matrix
+from pipeline.sim.layout import Layout
+from pipeline.views import admissible
+from tests.conftest import box_obj
+from tests.samples_fixture import write_synthetic_samples
+from tests.test_evaluation import (
+    LABEL_P_OBJ,
+    WIN,
+    ScriptedExecutor,
+    constant_quality,
+    full_job,
+    make_checkpoint,
+    scripted,
+    setup,  # noqa: F401 (fixture)
+)
+
+
+# ---- intervals on scripted outcomes ----------------------------------------------------------
+def _counts(c5: np.ndarray) -> metrics.TrialCounts:
+    return metrics.TrialCounts((c5 > 0).astype(int), c5.astype(int))
+
+
+def test_share_recovers_a_known_ratio_and_is_paired():
+    rng = np.random.default_rng(4)
+    n = 400
+    base = rng.integers(0, 4, n)  # 0..3 of 5
+    ref_gain = rng.integers(1, 3, n)  # the reference gains 1-2 grasps on every trial
+    ref = base + ref_gain
+    meth = base + np.where(rng.random(n) < 0.5, ref_gain, 0)  # the whole gain on ~half of trials
+    s = metrics.paired_share(
+        _counts(base), _counts(meth), _counts(ref), np.random.default_rng(0), 2000
+    )
+    true = 100 * (meth - base).mean() / (ref - base).mean()
+    assert s.diff == pytest.approx(true)
+    assert s.low <= 50.0 <= s.high and s.low < s.diff < s.high
+    assert s.high - s.low < 20  # 400 trials: a usable interval
+    # method = reference: 100 % on every resample (the same indices for both means)
+    same = metrics.paired_share(_counts(base), _counts(ref), _counts(ref), np.random.default_rng(0))
+    assert (same.diff, same.low, same.high) == (100.0, 100.0, 100.0)
+    # no gain to share -> None; a gain indistinguishable from zero -> an unbounded interval
+    assert metrics.paired_share(_counts(base), _counts(meth), _counts(base), rng) is None
+    tiny = base.copy()
+    tiny[0] += 1  # the reference gains on one trial of 400
+    s0 = metrics.paired_share(_counts(base), _counts(meth), _counts(tiny), rng, 500)
+    assert s0.high == np.inf
+    with pytest.raises(MvpError, match="same"):
+        metrics.paired_share(_counts(base), _counts(meth[:-1]), _counts(ref), rng)
+
+
+def _trial(group, t, outcomes: dict[str, int], obj="o0") -> ev.TrialResult:
+    """A scripted trial: method -> c5 (the first c5 candidates succeed)."""
+    views = {
+        m: ev.ViewResult(
+            cam_pose=np.zeros(7),
+            travel_m=0.0,
+            decision_s=0.0,
+            quality=float("nan"),
+            mask_pixels=100,
+            outcomes={"antipodal": [k < c5 for k in range(5)]},
+            reasons={"antipodal": ["success" if k < c5 else "dropped" for k in range(5)]},
+        )
+        for m, c5 in outcomes.items()
+    }
+    return ev.TrialResult(group, t, obj, np.zeros(7), views, [], False, True, None, {})
+
+
+def test_deciding_intervals_recover_known_differences(setup):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"], evaluate__bootstrap=2000)
+    rng = np.random.default_rng(7)
+    results = []
+    for t in range(400):
+        base = int(rng.integers(0, 3))
+        up = int(rng.random() < 0.5)  # optimized gains one grasp on ~half the trials
+        results.append(
+            _trial(
+                "similar",
+                t,
+                {
+                    "initial": base,
+                    "optimized": base + up,
+                    "random": base,
+                    "heuristic": base + up,  # = optimized on every trial
+                    "oracle": base + 2 * up,  # twice optimized's gain
+                    "label": base + 1,
+                    "world_mean": base + (1 - up),
+                },
+                obj=f"o{t % 4}",
+            )
+        )
+    m = ev.aggregate(results, [], p)
+    ci = m["ci"]["antipodal"]["similar"]
+    c5 = {
+        k: np.array([sum(r.views[k].outcomes["antipodal"]) for r in results])
+        for k in ("initial", "optimized")
+    }
+    gain = 100 * float(np.mean(c5["optimized"] - c5["initial"])) / 5  # the scripted difference
+    for key, true in (
+        ("optimized", gain),
+        ("optimized-random", gain),
+        ("optimized-heuristic", 0.0),
+        ("optimized-label", gain - 20.0),
+    ):
+        d = ci[key]["sr5"]
+        assert d["diff"] == pytest.approx(true), key
+        assert d["low"] <= true <= d["high"], key
+    assert ci["optimized-heuristic"]["sr5"] == {"diff": 0.0, "low": 0.0, "high": 0.0}
+    assert ci["optimized-random"]["sr5"]["high"] - ci["optimized-random"]["sr5"]["low"] < 6.0
+    assert ci["optimized-world_mean"]["sr5"]["low"] > -25 and "optimized-oracle" not in ci
+    assert ci["share_oracle"]["share"] == pytest.approx(50.0)
+    assert ci["share_oracle"]["low"] == ci["share_oracle"]["high"] == pytest.approx(50.0)
+    assert ci["share_label"]["low"] <= ci["share_label"]["share"] <= ci["share_label"]["high"]
+    assert set(m["per_object"]["antipodal"]["similar"]) == {"o0", "o1", "o2", "o3"}
+    report = ev.report_markdown(m, p)
+    assert "optimized − heuristic" in report and "Share of a reference" in report
+
+
+def test_absent_methods_are_left_out_not_invented(setup):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    rs = [_trial("novel", t, {"initial": 1, "optimized": 2, "oracle": 3}) for t in range(5)]
+    rs += [_trial("novel", 5, {"initial": 0, "optimized": 0, "oracle": 0, "label": 5})]
+    m = ev.aggregate(rs, [], p)
+    assert m["coverage"]["novel"]["label"] == 1 and m["coverage"]["novel"]["initial"] == 6
+    assert m["antipodal"]["novel"]["label"]["sr5"] == 100.0  # over its one trial
+    assert "world_mean" not in m["antipodal"]["novel"]
+    assert "optimized-world_mean" not in m["ci"]["antipodal"]["novel"]
+    assert "label in 1/6 novel trials" in ev.report_markdown(m, p)
+
+
+# ---- the registry ------------------------------------------------------------------------------
+def test_registry_names_the_methods_and_a_new_baseline_is_one_function(setup, monkeypatch):  # noqa: F811
+    assert tuple(ev.RELOOKS) == ev.METHODS
+    assert {"initial", "optimized", "label", "world_mean", "oracle"} <= set(ev.METHODS)
+    with pytest.raises(MvpError, match="twice"):
+        ev.register_relook("random")(lambda ctx: ev.Decision(None))
+    p, ck = setup(evaluate__oracle_views=2)
+    job = full_job(p, ck)
+
+    def straight_up(ctx):  # a new baseline: above the estimated centre, clamped, aimed
+        pos, moved = ev.clamp_to_region(
+            ctx.centre + [0.0, -0.1, 0.5], ctx.centre, ctx.params.views, ctx.layout, ctx.stream("up")
+        )
+        return ev.Decision(ev.aimed_pose(pos, ctx.centre), clamped=moved)
+
+    monkeypatch.setitem(ev.RELOOKS, "straight_up", straight_up)
+    dets = {"antipodal": scripted([WIN])}
+    r = ev.run_trial(
+        job, "similar", 0, dets, ScriptedExecutor(), constant_quality, ("initial", "straight_up")
+    )
+    assert set(r.views) == {"initial", "straight_up"}
+    assert r.views["straight_up"].outcomes["antipodal"] == [True]
+    c = ev.draw_scene(job, "similar", 0)[1][0].pos
+    assert r.views["straight_up"].cam_pose[2] > c[2]  # above the object, moved into the region
+    assert not np.array_equal(r.views["straight_up"].cam_pose, r.views["initial"].cam_pose)
+
+
+# ---- label and world_mean on a toy world ------------------------------------------------------
+def _ctx(p, centre, label_pos=None, offset=None):
+    lay = Layout.from_config(p.scene)
+    view = ev.View(
+        cam_pose=np.concatenate([centre + [0.0, -0.45, 0.1], [1.0, 0, 0, 0]]),
+        depth=np.zeros((2, 2), np.float32),
+        mask=np.zeros((2, 2), bool),
+        obj_points=np.zeros((0, 3), np.float32),
+        scene_points=np.zeros((0, 3), np.float32),
+        table=(np.array([0.0, 0.0, 1.0]), 0.0),
+        intrinsics=(2.0, 2.0, 0.5, 0.5),
+    )
+    return ev.RelookContext(
+        params=p,
+        layout=lay,
+        view0=view,
+        centre=centre,
+        stream=lambda *n: np.random.default_rng(0),
+        world=None,
+        score=lambda v, i: 0.0,
+        net=lambda: None,
+        label_pos=None if label_pos is None else np.asarray(label_pos, float),
+        world_offset=None if offset is None else np.asarray(offset, float),
+    )
+
+
+def _looks_at(pose, c):
+    axis = quat_to_matrix(pose[3:])[:, 2]
+    off = c - pose[:3]
+    return np.linalg.norm(off - axis * (off @ axis)) < 1e-9 and off @ axis > 0
+
+
+def test_label_and_world_mean_on_a_toy_world(setup):  # noqa: F811
+    p, _ = setup()
+    lay = Layout.from_config(p.scene)
+    truth = np.array([0.0, lay.setback, lay.table_z + 0.03])
+    est = truth + [0.004, 0.003, -0.002]  # what the robot knows
+    label = truth + [0.1, -0.42, 0.15]  # the label view, carried with the true pose
+    d = ev.RELOOKS["label"](_ctx(p, est, label_pos=label))
+    np.testing.assert_allclose(d.pose[:3], label)  # admissible: kept where the label is
+    assert not d.clamped and _looks_at(d.pose, est)  # aimed at the estimate, not the truth
+    far = truth + [0.0, -2.0, 0.1]
+    d = ev.RELOOKS["label"](_ctx(p, est, label_pos=far))
+    assert d.clamped and admissible(d.pose[:3][None], est, p.views, lay)[0]
+    assert ev.clamp_reason(far, est, p.views, lay) == "distance"
+    assert ev.RELOOKS["label"](_ctx(p, est)).pose is None  # no optimum: absent
+
+    off = np.array([0.05, -0.4, 0.2])
+    d = ev.RELOOKS["world_mean"](_ctx(p, est, offset=off))
+    np.testing.assert_allclose(d.pose[:3], est + off)  # from the estimate, no true pose
+    assert _looks_at(d.pose, est)
+    assert ev.RELOOKS["world_mean"](_ctx(p, est)).pose is None
+
+
+def test_world_mean_offset_is_the_training_sets_mean(tmp_path):
+    path = write_synthetic_samples(tmp_path / "s.zarr", 6, 2)
+    g = zarr.open_group(str(path), mode="r")["train"]
+    poses, p_obj = g["obj_pose"][:], g["p_cam_obj"][:]
+    want = np.mean(
+        [best_position(q[:3], q[3:], o) - q[:3] for q, o in zip(poses, p_obj, strict=True)], axis=0
+    )
+    np.testing.assert_allclose(ev.world_mean_offset(path), want)
+    with pytest.raises(MvpError, match="dvc repro samples"):
+        ev.world_mean_offset(tmp_path / "missing.zarr")
+
+
+# ---- novel meshes from any folder -------------------------------------------------------------
+def test_novel_mesh_dir_evaluates_a_folder_the_model_never_saw(setup, tmp_path):  # noqa: F811
+    lab = tmp_path / "lab_objects"
+    lab.mkdir()
+    (lab / "mug.obj").write_text(box_obj((3.0, 3.0, 4.0)))
+    (lab / "notes.txt").write_text("not a mesh")
+    p, ck = setup(evaluate__novel_mesh_dir=str(lab), evaluate__oracle_views=2)
+    main = ev.world._catalog(p.objects.model_dump_json(), ".")  # the catalog the model saw
+    optima = {o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in main}
+    job = ev.prepare_job(p, ck, optima, world_offset=(0.05, -0.4, 0.2))
+    cat = job.catalog()
+    assert [cat[i].name for i in job.groups["novel"]] == ["mug"]
+    assert all(cat[i].group == "similar" for i in job.groups["similar"])
+    dets = {"antipodal": scripted([WIN])}
+    r = ev.run_trial(job, "novel", 0, dets, ScriptedExecutor(), constant_quality)
+    assert r.object_id == cat[job.groups["novel"][0]].object_id
+    assert "label" not in r.views and "optimized" in r.views and r.label_obj is None
+
+    for name, text, msg in (
+        ("empty.obj", "", "file is empty"),
+        ("flat.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "zero volume|cm across"),
+    ):
+        bad = tmp_path / f"bad_{name}"
+        bad.mkdir()
+        (bad / name).write_text(text)
+        p2, _ = setup(evaluate__novel_mesh_dir=str(bad))
+        with pytest.raises(MvpError, match=rf"evaluate\.novel_mesh_dir: mesh .*{name}.*({msg})"):
+            ev.prepare_job(p2, ck, {})
+    p3, _ = setup(evaluate__novel_mesh_dir=str(tmp_path / "nowhere"))
+    with pytest.raises(MvpError, match="evaluate.novel_mesh_dir: .* is not a folder"):
+        ev.prepare_job(p3, ck, {})
+    (tmp_path / "no_meshes").mkdir()
+    p4, _ = setup(evaluate__novel_mesh_dir=str(tmp_path / "no_meshes"))
+    with pytest.raises(MvpError, match="holds no .obj or .stl"):
+        ev.prepare_job(p4, ck, {})
+
+
+# ---- mvp results on the tiny profile ----------------------------------------------------------
+def test_results_command_on_the_tiny_profile(tmp_path, params_file):
+    from stages.cli import app
+
+    params = params_file(
+        results__trials=2, results__oracle_views=2, results__bootstrap=200, evaluate__trials=80
+    )
+    p = load_params(params)
+    ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
+    optima = tmp_path / "optima.json"
+    cat = ev.eval_catalog(p)
+    optima.write_text(
+        json.dumps({o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in cat})
+    )
+    samples = write_synthetic_samples(tmp_path / "samples.zarr", 4, 1)
+    out = tmp_path / "out"
+    args = ["results", "--checkpoint", str(ck), "--optima", str(optima), "--samples", str(samples)]
+    args += ["--params", str(params), "--metrics", str(out / "results.json")]
+    args += ["--report", str(out / "results.md"), "--plots", str(out / "plots")]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "results.json").read_text())
+    assert m["timing"]["trials"] == 4 and m["declutter"]["rounds"] == 0  # results.trials x 2
+    assert m["timing"]["results_mode"] is True and m["timing"].get("mean_quality_views", 0) >= 0
+    for det in ("antipodal", "tsdf"):
+        for g in ("similar", "novel"):
+            assert set(m[det][g]) == set(ev.METHODS)
+            ci = m["ci"][det][g]
+            for k in ("optimized", "optimized-random", "optimized-heuristic", "optimized-label"):
+                assert ci[k]["sr5"]["low"] <= ci[k]["sr5"]["diff"] <= ci[k]["sr5"]["high"]
+            assert "optimized-world_mean" in ci and "share_oracle" in ci
+        assert m["correlation"][det]["n_views"] == 0  # no per-view quality in results mode
+    report = (out / "results.md").read_text()
+    assert report.startswith("# Results") and "The comparisons that decide" in report
+    assert "Table VIII" not in report and "2 paired trials per group" in report
+    assert sorted(x.name for x in (out / "plots").iterdir() if x.name.startswith("fig_")) == sorted(
+        ev.report.FIGURES
+    )
+    # bad input: one clear line, nothing written
+    out2 = tmp_path / "out2"
+    bad = [*args[:5], "--samples", str(tmp_path / "nope.zarr"), *args[7:]]
+    bad = [a.replace(str(out), str(out2)) for a in bad]
+    res = CliRunner().invoke(app, bad)
+    assert res.exit_code == 2 and "dvc repro samples" in res.output
+    assert not out2.exists()

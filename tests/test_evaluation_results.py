@@ -153,7 +153,11 @@ def test_registry_names_the_methods_and_a_new_baseline_is_one_function(setup, mo
 
     def straight_up(ctx):  # a new baseline: above the estimated centre, clamped, aimed
         pos, moved = ev.clamp_to_region(
-            ctx.centre + [0.0, -0.1, 0.5], ctx.centre, ctx.params.views, ctx.layout, ctx.stream("up")
+            ctx.centre + [0.0, -0.1, 0.5],
+            ctx.centre,
+            ctx.params.views,
+            ctx.layout,
+            ctx.stream("up"),
         )
         return ev.Decision(ev.aimed_pose(pos, ctx.centre), clamped=moved)
 
@@ -317,3 +321,49 @@ def test_results_command_on_the_tiny_profile(tmp_path, params_file):
     res = CliRunner().invoke(app, bad)
     assert res.exit_code == 2 and "dvc repro samples" in res.output
     assert not out2.exists()
+
+
+@pytest.mark.slow
+def test_make_results_on_the_tiny_profile(tmp_path, params_file):
+    """The Makefile target itself (the README's command), its paths overridden into tmp_path."""
+    import os
+    import subprocess
+
+    from tests.conftest import REPO
+
+    params = params_file(results__trials=1, results__oracle_views=1, results__bootstrap=100)
+    p = load_params(params)
+    ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
+    optima = tmp_path / "optima.json"
+    optima.write_text(
+        json.dumps(
+            {o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in ev.eval_catalog(p)}
+        )
+    )
+    samples = write_synthetic_samples(tmp_path / "samples.zarr", 4, 1)
+    out = tmp_path / "out"
+    args = (
+        f"--checkpoint {ck} --optima {optima} --samples {samples} --params {params} "
+        f"--metrics {out}/results.json --report {out}/results.md --plots {out}/plots"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    res = subprocess.run(
+        [
+            "make",
+            "-C",
+            str(REPO),
+            "--no-print-directory",
+            "-o",
+            ".venv/.installed",
+            "results",
+            f"RESULTS_ARGS={args}",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    m = json.loads((out / "results.json").read_text())
+    assert m["timing"]["trials"] == 2 and "optimized-label" in m["ci"]["antipodal"]["similar"]
+    assert (out / "results.md").read_text().startswith("# Results")

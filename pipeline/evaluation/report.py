@@ -81,7 +81,14 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
     ]
     if widths:
         w = max(widths)
-        if w > WIDE_CI_PTS:
+        over = sum(x > WIDE_CI_PTS for x in widths)
+        if results_mode:
+            lines += [
+                f"Paired 95 % intervals against initial: at most ±{w:.1f} SR-5 points "
+                f"(target ±{WIDE_CI_PTS}: {over} of {len(widths)} wider).",
+                "",
+            ]
+        elif w > WIDE_CI_PTS:
             lines += [
                 f"**The intervals here are wide** (up to ±{w:.1f} SR-5 points at {ev.trials} "
                 "trials per group): differences of a few points cannot be told from zero. "

@@ -173,10 +173,11 @@ stages:
           cache: false
 
   evaluate:
-    cmd: mvp evaluate --checkpoint models/mvpnet.pt --optima data/optima.json --metrics metrics/evaluate.json --report reports/evaluate.md --plots plots/evaluate --params params.yaml
+    cmd: mvp evaluate --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/evaluate.json --report reports/evaluate.md --plots plots/evaluate --params params.yaml
     deps:
       - models/mvpnet.pt
       - data/optima.json
+      - data/samples.zarr
       - stages/evaluate.py
       - stages/_common.py
       - pipeline/clouds.py
@@ -185,7 +186,7 @@ stages:
       - pipeline/dataset/samples.py
       - pipeline/dataset/schema.py
       - pipeline/errors.py
-      - pipeline/evaluation.py
+      - pipeline/evaluation
       - pipeline/geometry.py
       - pipeline/grasps
       - pipeline/inference.py

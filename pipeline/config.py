@@ -250,6 +250,11 @@ class EvaluateConfig(_Section):
     detectors: tuple[Detector, ...] = Field(
         ("antipodal", "tsdf"), description="grasp detectors run on every view, in this order"
     )
+    novel_mesh_dir: str | None = Field(
+        None,
+        description="folder of .obj/.stl meshes evaluated as the novel group (scaled by "
+        "objects.mesh_scale); null = the catalog's novel split",
+    )
 
     @model_validator(mode="after")
     def _detectors(self) -> EvaluateConfig:
@@ -259,6 +264,17 @@ class EvaluateConfig(_Section):
         if len(set(self.detectors)) != len(self.detectors):
             raise ValueError(f"evaluate.detectors={list(self.detectors)} lists a detector twice")
         return self
+
+
+class ResultsConfig(_Section):
+    """``make results`` / ``mvp results``: the evaluation at power on the cached model.
+
+    Never a DVC param (``results`` is not a stage): the evaluate settings apply, with these
+    overrides; no decluttering, no quality scoring of the methods' views (no correlation)."""
+
+    trials: int = Field(320, ge=1, description="paired trials per group (±4 SR-5 points)")
+    oracle_views: int = Field(16, ge=1, description="the oracle's scored candidate views")
+    bootstrap: int = Field(4000, ge=100)
 
 
 class ComputeConfig(_Section):
@@ -291,6 +307,7 @@ SECTIONS: dict[str, type[_Section]] = {
     "model": ModelConfig,
     "train": TrainConfig,
     "evaluate": EvaluateConfig,
+    "results": ResultsConfig,
     "compute": ComputeConfig,
 }
 
@@ -308,6 +325,7 @@ class Params(_Section):
     model: ModelConfig = ModelConfig()
     train: TrainConfig = TrainConfig()
     evaluate: EvaluateConfig = EvaluateConfig()
+    results: ResultsConfig = ResultsConfig()
     compute: ComputeConfig = ComputeConfig()
 
 

@@ -21,9 +21,6 @@ from pipeline.clouds import CloudSplitter, decode_frame
 from pipeline.config import CameraConfig, ComputeConfig, Params, RenderConfig, SceneConfig
 from pipeline.errors import MvpError
 from pipeline.geometry import voxelise
-
-# item_rng is also imported from here by pipeline/evaluation.py and two of its benchmarks: kept
-# until evaluation adopts pipeline.rng (its one home)
 from pipeline.rng import Stream, item_rng
 from pipeline.sim.camera import Intrinsics
 from pipeline.sim.catalog import CatalogObject

@@ -80,8 +80,8 @@ class StoredView:
         return float(fx), float(fy), float(cx), float(cy), int(w), int(h)
 
 
-# The name quality functions imported before it said what it holds; user functions registered by
-# dotted path (and pipeline/evaluation.py, until it is split) still import it.
+# The name quality functions imported before it said what it holds: kept for user functions
+# registered by dotted path that import it (the package itself uses StoredView).
 ViewObservation = StoredView
 
 

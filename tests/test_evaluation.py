@@ -38,6 +38,21 @@ def make_checkpoint(path, params):
     return path
 
 
+def stage_inputs(tmp_path, params_path):
+    """What ``mvp evaluate`` / ``mvp results`` read, for a tiny params file: (params,
+    checkpoint, optima JSON with one ok label per catalog object, synthetic samples store)."""
+    p = load_params(params_path)
+    ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
+    optima = tmp_path / "optima.json"
+    optima.write_text(
+        json.dumps(
+            {o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in ev.eval_catalog(p)}
+        )
+    )
+    samples = write_synthetic_samples(tmp_path / "samples.zarr", 4, 1)
+    return p, ck, optima, samples
+
+
 @pytest.fixture
 def setup(tmp_path, params_file):
     def make(**overrides):
@@ -247,14 +262,7 @@ def test_stage_end_to_end_on_a_tiny_profile(setup, tmp_path, params_file):
         evaluate__correlation_views=10,
         evaluate__declutter_rounds=1,
     )
-    p = load_params(params)
-    ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
-    optima = tmp_path / "optima.json"
-    cat = ev.eval_catalog(p)
-    optima.write_text(
-        json.dumps({o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in cat})
-    )
-    samples = write_synthetic_samples(tmp_path / "samples.zarr", 4, 1)
+    p, ck, optima, samples = stage_inputs(tmp_path, params)
     out = tmp_path / "out"
     args = [
         "evaluate",

@@ -12,7 +12,6 @@ from typer.testing import CliRunner
 
 from pipeline import evaluation as ev
 from pipeline import metrics
-from pipeline.config import load_params
 from pipeline.errors import MvpError
 from pipeline.geometry import best_position, quat_to_matrix
 from pipeline.sim.layout import Layout
@@ -25,9 +24,9 @@ from tests.test_evaluation import (
     ScriptedExecutor,
     constant_quality,
     full_job,
-    make_checkpoint,
     scripted,
     setup,  # noqa: F401 (fixture)
+    stage_inputs,
 )
 
 
@@ -283,14 +282,7 @@ def test_results_command_on_the_tiny_profile(tmp_path, params_file):
     params = params_file(
         results__trials=2, results__oracle_views=2, results__bootstrap=200, evaluate__trials=80
     )
-    p = load_params(params)
-    ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
-    optima = tmp_path / "optima.json"
-    cat = ev.eval_catalog(p)
-    optima.write_text(
-        json.dumps({o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in cat})
-    )
-    samples = write_synthetic_samples(tmp_path / "samples.zarr", 4, 1)
+    p, ck, optima, samples = stage_inputs(tmp_path, params)
     out = tmp_path / "out"
     args = ["results", "--checkpoint", str(ck), "--optima", str(optima), "--samples", str(samples)]
     args += ["--params", str(params), "--metrics", str(out / "results.json")]
@@ -332,15 +324,7 @@ def test_make_results_on_the_tiny_profile(tmp_path, params_file):
     from tests.conftest import REPO
 
     params = params_file(results__trials=1, results__oracle_views=1, results__bootstrap=100)
-    p = load_params(params)
-    ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
-    optima = tmp_path / "optima.json"
-    optima.write_text(
-        json.dumps(
-            {o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in ev.eval_catalog(p)}
-        )
-    )
-    samples = write_synthetic_samples(tmp_path / "samples.zarr", 4, 1)
+    p, ck, optima, samples = stage_inputs(tmp_path, params)
     out = tmp_path / "out"
     args = (
         f"--checkpoint {ck} --optima {optima} --samples {samples} --params {params} "

@@ -12,6 +12,7 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
       - pipeline/model/pointnext.py
@@ -48,6 +49,7 @@ stages:
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
       - pipeline/io.py
+      - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
       - pipeline/model/pointnext.py
@@ -82,6 +84,7 @@ stages:
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
       - pipeline/io.py
+      - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
       - pipeline/model/pointnext.py
@@ -112,6 +115,7 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
       - pipeline/model/pointnext.py
@@ -151,6 +155,7 @@ stages:
       - pipeline/inference.py
       - pipeline/io.py
       - pipeline/model/loss.py
+      - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
       - pipeline/model/pointnext.py
@@ -192,6 +197,7 @@ stages:
       - pipeline/inference.py
       - pipeline/io.py
       - pipeline/metrics.py
+      - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
       - pipeline/model/pointnext.py

@@ -76,6 +76,7 @@ model:
   modalities: points_mask           # points_mask | points | mask
   point_encoders: pointnext_pointnet2   # | pointnext | pointnet2 | pointnet2_mlp | pointnext_mlp
   fusion: transformer               # | mlp
+  input_frame: world                # | camera (paper) | gravity: world = the cloud in the world axes, centred on the camera
   width: 128
   layers: 2
   heads: 4
@@ -91,7 +92,7 @@ train:
   weight_decay: 0.0001
   step_size: 2           # paper: x0.7 every 20 of 100 epochs; compressed to the 8 here
   gamma: 0.7
-  lambda_rot: 1.0
+  lambda_rot: 0.1         # Eq. 3 weight of the rotation term (1.0 let it dominate the loss ~12x)
   num_workers: 0
   shuffle_buffer: 1024
   device: cpu

@@ -7,6 +7,12 @@ Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelCon
   (``MVPNet.for_inference``), median of repeats.
 * ``train_samples_per_s``: forward + backward + AdamW step at batch ``train.batch_size`` on
   synthetic inputs of the default shapes (the data loader is not included).
+* ``train_flops_over_matmul``: the training step's achieved FLOP/s (its FLOPs counted once with
+  ``torch.utils.flop_counter.FlopCounterMode``: matmuls, convolutions and attention, forward and
+  backward) ÷ the FLOP/s of a bare ``torch.matmul`` loop (float32, ``MATMUL_N``², same threads),
+  measured in this run; how close training is to what the machine's BLAS delivers (target
+  >= 0.25).  ``train_top_ops`` names the ops that take the step's time (``torch.profiler``,
+  self CPU time), which is where the rest goes.
 * ``oracle_over_oneshot``: the oracle (render and score ``evaluate.oracle_views`` candidate views
   of the real scene with ``scoring.quality``) ÷ ``decision_ms``, measured in this run
   (target >= 100).
@@ -27,6 +33,7 @@ import torch
 
 from pipeline import bench
 from pipeline.config import Params
+from pipeline.geometry import look_at, matrix_to_quat
 from pipeline.inference import preprocess
 from pipeline.model.loss import mvp_loss
 from pipeline.model.mvpnet import build_model, count_parameters
@@ -34,6 +41,8 @@ from pipeline.training import make_optimizer
 
 HALF = np.array([0.025, 0.04, 0.03])  # oracle scene: a box, half extents in metres
 TRAIN_STEPS = 6
+MATMUL_N = 512  # the bare loop's square matmul (float32)
+MATMUL_REPS = 40
 DECISIONS = 10
 
 
@@ -126,13 +135,24 @@ def decision_ms(net, params: Params, mask, depth, intrinsics, pinned: bool = Tru
             m, p = preprocess(
                 mask, depth=depth, intrinsics=intrinsics, n_points=s.n_points, mask_size=s.mask_size
             )
-            args = (torch.from_numpy(m.astype(np.float32))[None, None], torch.from_numpy(p)[None])
+            args = (
+                torch.from_numpy(m.astype(np.float32))[None, None],
+                torch.from_numpy(p)[None],
+                CAM_Q if net.cfg.needs_pose else None,
+            )
             forward_one(net, *args) if pinned else net(*args)
             times.append(time.perf_counter() - t0)
     return 1000 * statistics.median(times[2:])
 
 
-def train_throughput(params: Params) -> float:
+#: for the pose input frames: a camera 0.3 m above and 0.5 m before the object, looking at it
+CAM_Q = torch.from_numpy(matrix_to_quat(look_at(np.array([-0.5, 0.0, 0.3]), np.zeros(3)))).float()[
+    None
+]
+
+
+def train_setup(params: Params):
+    """The network in training mode, its optimiser and one synthetic batch of the default shapes."""
     torch.manual_seed(0)
     net = build_model(params.model).train()
     opt = make_optimizer(net, params.train)
@@ -140,18 +160,75 @@ def train_throughput(params: Params) -> float:
     g = torch.Generator().manual_seed(0)
     mask = (torch.rand(B, 1, s.mask_size, s.mask_size, generator=g) > 0.8).float()
     points = torch.randn(B, s.n_points, 3, generator=g) * 0.03 + torch.tensor([0.0, 0.0, 0.45])
+    cam_q = CAM_Q.expand(B, 4) if net.cfg.needs_pose else None
     dt_true = torch.randn(B, 3, generator=g) * 0.1
     dq_true = torch.nn.functional.normalize(torch.randn(B, 4, generator=g), dim=-1)
-    times = []
-    for _ in range(TRAIN_STEPS + 1):
-        t0 = time.perf_counter()
-        dt, dq = net(mask, points)
+
+    def step() -> None:
+        dt, dq = net(mask, points, cam_q)
         loss, _ = mvp_loss(dt, dq, dt_true, dq_true, params.train.lambda_rot)
         opt.zero_grad()
         loss.backward()
         opt.step()
+
+    return step, B
+
+
+def train_throughput(params: Params) -> tuple[float, float]:
+    """(samples/s, seconds per step), median of ``TRAIN_STEPS`` after one warm-up step."""
+    step, B = train_setup(params)
+    times = []
+    for _ in range(TRAIN_STEPS + 1):
+        t0 = time.perf_counter()
+        step()
         times.append(time.perf_counter() - t0)
-    return B / statistics.median(times[1:])
+    sec = statistics.median(times[1:])
+    return B / sec, sec
+
+
+def train_flops(params: Params) -> int:
+    """FLOPs of one training step (forward + backward; AdamW's elementwise work is not counted)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    step, _ = train_setup(params)
+    step()
+    counter = FlopCounterMode(display=False)
+    with counter:
+        step()
+    return int(counter.get_total_flops())
+
+
+def matmul_flops_per_s() -> float:
+    """FLOP/s of a bare float32 ``torch.matmul`` loop (median of three timed blocks)."""
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(MATMUL_N, MATMUL_N, generator=g)
+    b = torch.randn(MATMUL_N, MATMUL_N, generator=g)
+    out = torch.empty(MATMUL_N, MATMUL_N)
+    torch.matmul(a, b, out=out)
+    rates = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(MATMUL_REPS):
+            torch.matmul(a, b, out=out)
+        rates.append(2 * MATMUL_N**3 * MATMUL_REPS / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def train_top_ops(params: Params, k: int = 6) -> list[dict]:
+    """The ops with the most self CPU time in two training steps (``torch.profiler``)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    step, _ = train_setup(params)
+    step()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(2):
+            step()
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events) or 1
+    return [
+        {"op": e.key, "share": round(e.self_cpu_time_total / total, 3), "calls": e.count // 2}
+        for e in events[:k]
+    ]
 
 
 def main() -> None:
@@ -177,7 +254,15 @@ def main() -> None:
     )
     if oracle_s is not None:
         result["oracle_over_oneshot"] = 1000 * oracle_s / result["decision_ms"]
-    result["train_samples_per_s"] = train_throughput(params)
+    rate, step_s = train_throughput(params)
+    flops = train_flops(params)
+    mm = matmul_flops_per_s()
+    result["train_samples_per_s"] = rate
+    result["train_step_gflop"] = flops / 1e9
+    result["train_gflop_per_s"] = flops / step_s / 1e9
+    result["matmul_gflop_per_s"] = mm / 1e9
+    result["train_top_ops"] = train_top_ops(params)
+    result["train_flops_over_matmul"] = flops / step_s / mm
     bench.emit(result)
 
 

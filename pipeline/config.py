@@ -197,6 +197,11 @@ class ModelConfig(_Section):
     modalities: Literal["points_mask", "points", "mask"] = "points_mask"
     point_encoders: PointEncoderSet = DEFAULT_POINT_ENCODERS  # pipeline.model.registry
     fusion: Literal["transformer", "mlp"] = "transformer"
+    input_frame: Literal["camera", "gravity", "world"] = Field(
+        "world",
+        description="frame of the cloud and of the prediction (pipeline/model/frames.py): "
+        "camera (paper), gravity or world (built with the camera's known orientation)",
+    )
     width: int = Field(128, ge=8)
     layers: int = Field(2, ge=1)
     heads: int = Field(4, ge=1)
@@ -221,6 +226,17 @@ class ModelConfig(_Section):
         """The point encoders and the centroid token run."""
         return "points" in self.modalities
 
+    @property
+    def needs_pose(self) -> bool:
+        """The network needs the camera's orientation in the world (``input_frame`` not camera)."""
+        return self.input_frame != "camera"
+
+    @property
+    def pose_token(self) -> bool:
+        """The camera's orientation enters as a token: a mask-only model in a pose frame (with
+        points, the cloud rotated into the frame carries it)."""
+        return self.needs_pose and not self.use_points
+
 
 class TrainConfig(_Section):
     epochs: int = Field(8, ge=1)
@@ -232,7 +248,7 @@ class TrainConfig(_Section):
         2, ge=1, description="epochs per x gamma (paper: 20 of 100 epochs; 2 of the default 8)"
     )
     gamma: float = Field(0.7, gt=0, le=1)
-    lambda_rot: float = Field(1.0, ge=0)
+    lambda_rot: float = Field(0.1, ge=0, description="Eq. 3 weight of the rotation term")
     num_workers: int = Field(0, ge=0)
     shuffle_buffer: int = Field(1024, ge=1)
     device: Literal["cpu", "cuda", "auto"] = "cpu"

@@ -191,8 +191,8 @@ def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) 
 
 
 @torch.no_grad()
-def forward_one(net, mask: torch.Tensor, points: torch.Tensor):
-    """``net(mask, points)`` for a batch of one, on one intra-op thread.
+def forward_one(net, mask: torch.Tensor, points: torch.Tensor, cam_q: torch.Tensor | None = None):
+    """``net(mask, points, cam_q)`` for a batch of one, on one intra-op thread.
 
     A batch-1 forward's ops are too small to split: on 2 cores torch's default of two threads
     made a decision 4-6x slower whenever the other core was busy (0.43 s vs 0.07 s, measured
@@ -200,16 +200,31 @@ def forward_one(net, mask: torch.Tensor, points: torch.Tensor):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return net(mask, points)
+        return net(mask, points, cam_q)
     finally:
         torch.set_num_threads(threads)
 
 
 @torch.no_grad()
 def predict(
-    model: LoadedModel, mask: np.ndarray, points: np.ndarray
+    model: LoadedModel, mask: np.ndarray, points: np.ndarray, cam_q: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Preprocessed inputs (mask (M, M), points (P, 3) camera frame) -> Δt (3,) m, Δq (4,) w>=0."""
+    """Preprocessed inputs (mask (M, M), points (P, 3) camera frame) -> Δt (3,) m, Δq (4,) w>=0,
+    both in the camera frame.  ``cam_q`` (4,): the camera's world orientation w-x-y-z, which a
+    checkpoint whose ``model.input_frame`` is not ``camera`` needs (ignored otherwise)."""
+    q = None
+    if model.cfg.needs_pose:
+        if cam_q is None:
+            raise MvpError(
+                f"predict: this checkpoint sees the cloud in the {model.cfg.input_frame!r} frame "
+                "(model.input_frame) and needs the camera's pose; pass --cam-pose x y z qw qx qy qz"
+            )
+        cq = np.asarray(cam_q, dtype=np.float64).reshape(-1)
+        if cq.shape != (4,) or not np.isfinite(cq).all() or np.linalg.norm(cq) < 1e-9:
+            raise MvpError(
+                f"cam_pose: expected a rotation quaternion qw qx qy qz, got {cq.tolist()}"
+            )
+        q = torch.from_numpy((cq / np.linalg.norm(cq)).astype(np.float32))[None]  # (1, 4)
     mask = np.asarray(mask)
     points = np.asarray(points, dtype=np.float32)
     if mask.shape != (model.mask_size, model.mask_size) or points.shape != (model.n_points, 3):
@@ -219,7 +234,7 @@ def predict(
         )
     m = torch.from_numpy(mask.astype(np.float32))[None, None]  # (1, 1, M, M)
     p = torch.from_numpy(points)[None]  # (1, P, 3)
-    dt, dq = forward_one(model.net, m, p)
+    dt, dq = forward_one(model.net, m, p, q)
     dq = geometry.canonical_quat(dq[0].double().numpy())
     return dt[0].double().numpy(), dq / np.linalg.norm(dq)
 

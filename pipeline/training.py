@@ -143,10 +143,15 @@ def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch
 
 def model_inputs(
     net: MVPNet, b: dict[str, torch.Tensor]
-) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-    """(mask (B, 1, M, M) or None, points (B, P, 3) or None) of a loader batch: the inputs of
-    the modalities ``net`` was built with (``model.modalities``)."""
-    return (b["mask"] if net.cfg.use_mask else None, b["points"] if net.cfg.use_points else None)
+) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+    """(mask (B, 1, M, M) or None, points (B, P, 3) or None, cam_q (B, 4) or None) of a loader
+    batch: the inputs of the modalities ``net`` was built with (``model.modalities``) and the
+    camera's orientation when its ``model.input_frame`` needs it."""
+    return (
+        b["mask"] if net.cfg.use_mask else None,
+        b["points"] if net.cfg.use_points else None,
+        b["cam_q"] if net.cfg.needs_pose else None,
+    )
 
 
 def train_epoch(

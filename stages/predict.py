@@ -29,7 +29,11 @@ def predict(
     cy: Annotated[float, typer.Option(help="principal point y, pixels")],
     checkpoint: Annotated[Path, typer.Option(help="trained model")] = Path("models/mvpnet.pt"),
     cam_pose: Annotated[
-        Pose7 | None, typer.Option(help="current camera pose x y z qw qx qy qz (world, OpenCV)")
+        Pose7 | None,
+        typer.Option(
+            help="current camera pose x y z qw qx qy qz (world, OpenCV); needed by a model "
+            "whose model.input_frame is gravity or world"
+        ),
     ] = None,
     params: Annotated[
         Path | None,
@@ -49,7 +53,8 @@ def predict(
     inputs = preprocess(
         m, depth=d, intrinsics=(fx, fy, cx, cy), n_points=model.n_points, mask_size=model.mask_size
     )
-    dt, dq = run_model(model, *inputs)
+    # a checkpoint of a non-camera model.input_frame needs the pose (predict says so without it)
+    dt, dq = run_model(model, *inputs, None if cam_pose is None else np.array(cam_pose[3:]))
     out = {"delta_t": dt.tolist(), "delta_q": dq.tolist()}
     if cam_pose is not None:
         out["target_pose"] = target_pose(np.array(cam_pose), dt, dq).tolist()

@@ -68,3 +68,29 @@ def test_benchmarks_use_the_harness(script):
     assert "from pipeline import bench" in text and "bench.emit(" in text
     assert not re.search(r"^\s*(PARAMS|params)\s*=\s*load_params", text, re.M), "params at import"
     assert not re.search(r"from pipeline\.\S+ import [^\n]*\b_[a-z]", text), "private helper"
+
+
+def test_model_benchmark_counts_the_training_steps_flops():
+    """``train_flops_over_matmul``'s numerator: FLOPs of one step, proportional to the batch."""
+    import importlib.util
+
+    from pipeline.config import Params
+
+    spec = importlib.util.spec_from_file_location("bench_model", REPO / "benchmarks" / "model.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    tiny = {"width": 16, "layers": 1, "heads": 2, "centroids": 4, "mask_base_width": 4}
+    flops = []
+    for bs in (2, 4):
+        p = Params()
+        p = p.model_copy(
+            update={
+                "model": p.model.model_copy(update={**tiny, "input_frame": "world"}),
+                "train": p.train.model_copy(update={"batch_size": bs}),
+                "samples": p.samples.model_copy(update={"n_points": 64, "mask_size": 32}),
+            }
+        )
+        flops.append(mod.train_flops(p))
+    assert flops[0] > 0
+    assert flops[1] / flops[0] == pytest.approx(2.0, rel=0.05)
+    assert mod.matmul_flops_per_s() > 1e6

@@ -28,6 +28,10 @@ from pipeline.model.resnet import ResNet18, load_backbone
 
 TINY = {"width": 16, "layers": 1, "heads": 2, "centroids": 4, "mask_base_width": 4}
 B, P, M = 2, 64, 32
+#: the cameras' world orientation (the default ``model.input_frame: world`` needs it)
+CAM_Q = torch.nn.functional.normalize(
+    torch.tensor([[0.5, -0.5, 0.5, -0.5], [0.6, -0.4, 0.5, -0.5]])
+)
 
 
 def _inputs(seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -90,7 +94,7 @@ def test_every_variant_outputs_delta_pose(modalities, encoders, fusion):
     cfg = ModelConfig(**TINY, modalities=modalities, point_encoders=encoders, fusion=fusion)
     net = build_model(cfg)
     mask, points = _inputs()
-    dt, dq = net(mask, points)
+    dt, dq = net(mask, points, CAM_Q)
     assert dt.shape == (B, 3) and dq.shape == (B, 4)
     assert torch.allclose(dq.norm(dim=-1), torch.ones(B), atol=1e-5)
     assert torch.isfinite(dt).all()
@@ -100,7 +104,8 @@ def test_every_variant_outputs_delta_pose(modalities, encoders, fusion):
     n_pts = 0
     if "points" in modalities:
         n_pts = sum(1 if e == "dp3_mlp" else 4 for e in ENCODER_SETS[encoders]) + 1
-    assert token_count(net.cfg, M) == n_mask_cells + n_pts
+    pose_token = modalities == "mask"  # the default world frame: a mask-only model's pose token
+    assert token_count(net.cfg, M) == n_mask_cells + n_pts + pose_token
 
 
 def test_model_sees_the_cloud_position():
@@ -108,8 +113,8 @@ def test_model_sees_the_cloud_position():
     torch.manual_seed(0)
     net = build_model(ModelConfig(**TINY)).eval()
     mask, points = _inputs()
-    dt0, _ = net(mask, points)
-    dt1, _ = net(mask, points + torch.tensor([0.1, 0.0, 0.0]))
+    dt0, _ = net(mask, points, CAM_Q)
+    dt1, _ = net(mask, points + torch.tensor([0.1, 0.0, 0.0]), CAM_Q)
     assert not torch.allclose(dt0, dt1)
 
 
@@ -223,7 +228,7 @@ def test_inference_copy_gives_the_eval_outputs(encoders):
     fast = net.for_inference()
     mask, points = _inputs(1)
     with torch.no_grad():
-        for a, b in zip(fast(mask, points), net(mask, points), strict=True):
+        for a, b in zip(fast(mask, points, CAM_Q), net(mask, points, CAM_Q), strict=True):
             assert torch.allclose(a, b, atol=1e-5)
     # the original keeps its BatchNorms (it may still be trained)
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.mask_encoder.modules())

@@ -11,6 +11,7 @@ import yaml
 from PIL import Image
 from typer.testing import CliRunner
 
+from pipeline import geometry
 from pipeline.config import ModelConfig, TrainConfig
 from pipeline.errors import MvpError
 from pipeline.inference import (
@@ -27,7 +28,8 @@ from pipeline.model.mvpnet import build_model
 from pipeline.sim.camera import backproject
 from stages.cli import app
 
-CFG = ModelConfig(width=16, layers=1, heads=2, centroids=4, mask_base_width=4)
+# the paper's camera-frame model (no pose needed); ``world.pt`` below is the default frame's
+CFG = ModelConfig(width=16, layers=1, heads=2, centroids=4, mask_base_width=4, input_frame="camera")
 K = {"--fx": "60", "--fy": "60", "--cx": "32", "--cy": "24"}
 POSE = [0.1, -0.4, 0.6, 0.9238795, -0.3826834, 0.0, 0.0]
 
@@ -52,6 +54,11 @@ def files(tmp_path_factory):
     torch.manual_seed(0)
     net = build_model(CFG).eval()
     torch.save(checkpoint_payload(net, CFG, 32, 32, params_hash(CFG, TrainConfig())), d / "m.pt")
+    world = CFG.model_copy(update={"input_frame": "world"})
+    net_w = build_model(world).eval()
+    torch.save(
+        checkpoint_payload(net_w, world, 32, 32, params_hash(world, TrainConfig())), d / "world.pt"
+    )
     (d / "params.yaml").write_text(yaml.safe_dump({"model": CFG.model_dump()}))
     other = CFG.model_copy(update={"heads": 4})
     (d / "other.yaml").write_text(yaml.safe_dump({"model": other.model_dump()}))
@@ -87,6 +94,23 @@ def test_predict_command_outputs_delta_and_target_pose(files):
     assert np.allclose(out_npy["delta_t"], dt, atol=2e-3)  # mm rounding of the PNG
 
 
+def test_predict_command_gives_the_pose_to_a_world_frame_model(files):
+    res = _invoke(files, "--cam-pose", *map(str, POSE), ckpt="world.pt")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    model = load_model(files / "world.pt")
+    depth, mask = _frame()
+    inputs = preprocess(mask, depth=depth, intrinsics=(60, 60, 32, 24), n_points=32, mask_size=32)
+    dt_ref, dq_ref = predict(model, *inputs, np.array(POSE[3:]))
+    assert np.allclose(out["delta_t"], dt_ref, atol=1e-6)
+    # the pose changes the answer: the same observation from a camera turned 90 degrees in yaw
+    turned = geometry.quat_mul(geometry.yaw_quat(np.pi / 2), np.array(POSE[3:]))
+    dt_turned, _ = predict(model, *inputs, turned)
+    assert np.abs(dt_turned - dt_ref).max() > 1e-4
+    with pytest.raises(MvpError, match="needs the camera's pose; pass --cam-pose"):
+        predict(model, *inputs)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "extra", "message"),
     [
@@ -95,6 +119,7 @@ def test_predict_command_outputs_delta_and_target_pose(files):
         ({"ckpt": "missing.pt"}, [], "no checkpoint"),
         ({}, ["--params", "OTHER"], "model.heads: checkpoint 2, params 4"),
         ({"ckpt": "params.yaml"}, [], "not an MVPNet checkpoint"),
+        ({"ckpt": "world.pt"}, [], "'world' frame (model.input_frame) and needs the camera's pose"),
     ],
 )
 def test_predict_bad_input_is_one_error_line(files, kwargs, extra, message):

@@ -19,6 +19,7 @@ from pipeline.model.mvpnet import build_model
 from pipeline.training import (
     make_optimizer,
     mean_quaternion,
+    model_inputs,
     reference_predictions,
     train,
 )
@@ -51,7 +52,7 @@ def test_a_few_steps_reduce_the_loss(store):
     b = next(iter(make_loader(SamplesDataset(store, "train", shuffle=False), 16)))
 
     def step() -> float:
-        dt, dq = net(b["mask"], b["points"])
+        dt, dq = net(*model_inputs(net, b))
         loss, _ = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], 1.0)
         opt.zero_grad()
         loss.backward()
@@ -89,9 +90,9 @@ def test_train_writes_checkpoint_metrics_and_plots(store, tmp_path):
     assert model.params_hash == params_hash(TINY_MODEL, TINY_TRAIN) == saved["params_hash"]
     ds = SamplesDataset(store, "test", shuffle=False)
     b = next(iter(make_loader(ds, 1)))
-    dt, dq = predict(model, b["mask"][0, 0].numpy(), b["points"][0].numpy())
+    dt, dq = predict(model, b["mask"][0, 0].numpy(), b["points"][0].numpy(), b["cam_q"][0].numpy())
     with torch.no_grad():
-        ref_t, ref_q = model.net(b["mask"], b["points"])
+        ref_t, ref_q = model.net(b["mask"], b["points"], b["cam_q"])
     assert np.allclose(dt, ref_t[0].numpy(), atol=1e-6)
     assert np.isclose(abs(np.dot(dq, ref_q[0].numpy())), 1.0, atol=1e-6)
 
@@ -100,6 +101,21 @@ def test_train_writes_checkpoint_metrics_and_plots(store, tmp_path):
         load_model(tmp_path / "m.pt", other)
     with pytest.raises(MvpError, match="no checkpoint"):
         load_model(tmp_path / "none.pt", None)
+
+
+@pytest.mark.parametrize("frame", ["gravity", "world"])
+def test_a_pose_frame_model_trains_and_predicts_with_the_stored_pose(store, tmp_path, frame):
+    cfg = TINY_MODEL.model_copy(update={"input_frame": frame})
+    m = _run(store, tmp_path, cfg_model=cfg)
+    assert np.isfinite(m["test"]["trans_err_cm"])
+    model = load_model(tmp_path / "m.pt", cfg)
+    b = next(iter(make_loader(SamplesDataset(store, "test", shuffle=False), 1)))
+    dt, _ = predict(model, b["mask"][0, 0].numpy(), b["points"][0].numpy(), b["cam_q"][0].numpy())
+    with torch.no_grad():
+        ref_t, _ = model.net(b["mask"], b["points"], b["cam_q"])
+    assert np.allclose(dt, ref_t[0].numpy(), atol=1e-6)
+    with pytest.raises(MvpError, match="needs the camera's pose"):
+        predict(model, b["mask"][0, 0].numpy(), b["points"][0].numpy())
 
 
 def test_same_seed_same_weights_other_seed_other_weights(store, tmp_path):

@@ -20,7 +20,7 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 from pipeline.dataset.schema import SAMPLE_ARRAYS, SPLITS
 from pipeline.errors import MvpError
 
-MODEL_ARRAYS = ("mask", "points", "delta_t", "delta_q")
+MODEL_ARRAYS = ("mask", "points", "delta_t", "delta_q", "cam_pose")
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ def open_store(path: Path | str) -> tuple[zarr.Group, StoreInfo]:
             )
         n = grp["points"].shape[0]
         expect = {"mask": (n, mask_size, mask_size), "points": (n, n_points, 3)}
-        expect |= {"delta_t": (n, 3), "delta_q": (n, 4)}
+        expect |= {"delta_t": (n, 3), "delta_q": (n, 4), "cam_pose": (n, 7)}
         for name, shape in expect.items():
             if tuple(grp[name].shape) != shape:
                 raise MvpError(
@@ -90,7 +90,8 @@ class SamplesDataset(IterableDataset):
     """Yields one sample at a time as a dict of tensors.
 
     ``mask`` (1, M, M) float32 in {0, 1}; ``points`` (P, 3) float32 camera frame, metres;
-    ``delta_t`` (3,) float32; ``delta_q`` (4,) float32 w-x-y-z; ``index`` int64 row in the split.
+    ``delta_t`` (3,) float32; ``delta_q`` (4,) float32 w-x-y-z; ``cam_q`` (4,) float32, the
+    camera's world orientation w-x-y-z (``model.input_frame``); ``index`` int64 row in the split.
 
     Args:
         shuffle: permute shards per epoch and shuffle samples inside a buffer of ``buffer`` items.
@@ -134,12 +135,14 @@ class SamplesDataset(IterableDataset):
             points = torch.from_numpy(block["points"].astype(np.float32, copy=False))
             dt = torch.from_numpy(block["delta_t"].astype(np.float32, copy=False))
             dq = torch.from_numpy(block["delta_q"].astype(np.float32, copy=False))
+            cam_q = torch.from_numpy(block["cam_pose"][:, 3:].astype(np.float32))
             for i in range(s1 - s0):
                 yield {
                     "mask": mask[i],
                     "points": points[i],
                     "delta_t": dt[i],
                     "delta_q": dq[i],
+                    "cam_q": cam_q[i],
                     "index": torch.tensor(s0 + i, dtype=torch.long),
                 }
 

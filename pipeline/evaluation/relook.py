@@ -159,7 +159,7 @@ def predict_relook(
         mask_size=model.mask_size,
         rng=rng,
     )
-    dt, dq = predict(model, m, p)  # one torch thread (see predict)
+    dt, dq = predict(model, m, p, view.cam_pose[3:])  # one torch thread (see predict)
     target = target_pose(view.cam_pose, dt, dq)
     raw = np.asarray(target[:3], dtype=np.float64).copy()
     pos, clamped = clamp_to_region(target[:3], centre, params.views, layout, rng)

@@ -1,8 +1,11 @@
 """MVPNet (paper §III-C): mask and point encoders -> tokens -> Transformer with [CLS] -> ΔT.
 
 Inputs: ``mask`` (B, 1, M, M) float in {0, 1}, the target's binary mask; ``points`` (B, P, 3)
-float, the masked cloud in the camera frame (OpenCV), metres.  Output: ``dt`` (B, 3) metres and
-``dq`` (B, 4) unit quaternions w-x-y-z, the adjustment of paper Eq. 2 in the current camera frame.
+float, the masked cloud in the camera frame (OpenCV), metres; ``cam_q`` (B, 4), the camera's
+orientation in the world, w-x-y-z (needed when ``model.input_frame`` is not ``camera``: the cloud
+is then seen, and the adjustment predicted, in a frame built with it; :mod:`pipeline.model.frames`).
+Output: ``dt`` (B, 3) metres and ``dq`` (B, 4) unit quaternions w-x-y-z, the adjustment of paper
+Eq. 2 in the current camera frame, whatever the input frame.
 
 The cloud is centred on its centroid and scaled by ``POINT_SCALE_M`` before the point encoders
 (their radii are shape-relative); the centroid itself (where the object is, which Δt depends on
@@ -19,6 +22,7 @@ import torch
 from torch import nn
 
 from pipeline.config import ModelConfig
+from pipeline.model.frames import START_QUAT, frame_rotation, from_frame
 from pipeline.model.pointnet2 import POINT_SCALE_M, sampling_plan
 from pipeline.model.registry import ENCODER_SETS, ONE_TOKEN, POINT_ENCODERS
 from pipeline.model.resnet import ResNet18, fuse_resnet_bn, load_backbone
@@ -142,7 +146,12 @@ class MVPNet(nn.Module):
             POINT_ENCODERS[n](cfg.width, cfg.centroids) for n in names
         )
         self.centroid_token = MLP(3, cfg.width, cfg.width) if cfg.use_points else None
+        # without points, the camera's orientation in the input frame (its x and y axes there)
+        # is one token; with points, the rotated cloud carries it, and a points model's answer in
+        # the world then depends only on the world-axis cloud (tests/test_frames.py)
+        self.pose_token = MLP(6, cfg.width, cfg.width) if cfg.pose_token else None
         n_groups = (1 if cfg.use_mask else 0) + len(names) + (1 if cfg.use_points else 0)
+        n_groups += 1 if cfg.pose_token else 0
         # a learned embedding per token group, so fusion can tell mask cells from point tokens
         self.group_embedding = nn.Parameter(torch.zeros(n_groups, cfg.width))
         nn.init.normal_(self.group_embedding, std=0.02)
@@ -151,10 +160,12 @@ class MVPNet(nn.Module):
         else:
             self.fusion = MLPFusion(cfg, n_groups)
         self.head = MLP(cfg.width, cfg.width, 7, cfg.dropout)
-        with torch.no_grad():  # start at Δt = 0, Δq = identity
+        # start at Δt = 0, Δq = identity (camera frame) or a level look along +x (pose frames)
+        q0 = START_QUAT if cfg.needs_pose else (1.0, 0.0, 0.0, 0.0)
+        with torch.no_grad():
             last = self.head.net[-1]
             last.weight.mul_(0.1)
-            last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+            last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, *q0]))
 
     def for_inference(self) -> MVPNet:
         """An eval-mode copy for CPU decisions: the mask ResNet's BatchNorms folded into its
@@ -173,8 +184,23 @@ class MVPNet(nn.Module):
         return [] if self.mask_encoder is None else list(self.mask_encoder.backbone.parameters())
 
     def forward(
-        self, mask: torch.Tensor | None, points: torch.Tensor | None
+        self,
+        mask: torch.Tensor | None,
+        points: torch.Tensor | None,
+        cam_q: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        R = q_r = None
+        if self.cfg.needs_pose:
+            if cam_q is None:
+                raise ValueError(
+                    f"MVPNet(input_frame={self.cfg.input_frame!r}) needs cam_q, the camera's "
+                    "world orientation (B, 4)"
+                )
+            R, q_r = frame_rotation(
+                cam_q.to(mask if points is None else points), self.cfg.input_frame
+            )
+            if points is not None:
+                points = points @ R.transpose(-1, -2)  # (B, P, 3) in the input frame
         groups: list[torch.Tensor] = []
         if self.mask_encoder is not None:
             groups.append(self.mask_encoder(mask))  # (B, h*w, width)
@@ -193,11 +219,16 @@ class MVPNet(nn.Module):
                     plans[stages] = sampling_plan(xyz, stages)
                 groups.append(enc(xyz, plans[stages], cache))  # (B, T_i, width)
             groups.append(self.centroid_token(centroid).unsqueeze(1))  # (B, 1, width)
+        if self.pose_token is not None:
+            axes = R[..., :, :2].transpose(-1, -2).reshape(-1, 6)  # camera x, y in the frame
+            groups.append(self.pose_token(axes).unsqueeze(1))  # (B, 1, width)
         groups = [g + e for g, e in zip(groups, self.group_embedding, strict=True)]
         z = self.fusion(groups)  # (B, width)
         out = self.head(z)  # (B, 7)
         dt = out[:, :3]  # (B, 3)
         dq = nn.functional.normalize(out[:, 3:], dim=-1)  # (B, 4)
+        if R is not None:  # predicted in the input frame's axes: back to the camera frame
+            dt, dq = from_frame(dt, dq, R, q_r)
         return dt, dq
 
 
@@ -211,8 +242,10 @@ def count_parameters(net: nn.Module) -> int:
 
 
 def token_count(cfg: ModelConfig, mask_size: int) -> int:
-    """Tokens entering fusion (without [CLS]): mask cells + point tokens + the centroid token."""
+    """Tokens entering fusion (without [CLS]): mask cells + point tokens + the centroid token
+    (+ the camera-pose token of a mask-only model in a non-camera ``input_frame``)."""
     cells = math.ceil(mask_size / 32) ** 2 if cfg.use_mask else 0
+    cells += 1 if cfg.pose_token else 0
     if not cfg.use_points:
         return cells
     pts = sum(1 if n in ONE_TOKEN else cfg.centroids for n in ENCODER_SETS[cfg.point_encoders])

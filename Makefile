@@ -34,7 +34,7 @@ ablations: $(STAMP)  ## the paper's ablations (Tables II-VII) as dvc experiments
 # plots/results/ (RESULTS_ARGS: e.g. --params profiles/... or --trials N)
 RESULTS_ARGS ?=
 
-results: $(STAMP)  ## the README's headline tables (~40 min on 2 cores at results.trials = 360)
+results: $(STAMP)  ## the README's headline tables (~20 min on 2 idle cores at results.trials = 400)
 	mvp results --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/results.json --report reports/results.md --plots plots/results $(RESULTS_ARGS)
 
 test: $(STAMP)

@@ -108,7 +108,7 @@ evaluate:
   detectors: [antipodal, tsdf]
   novel_mesh_dir: null    # a folder of .obj/.stl to evaluate as the novel group (null: catalog's)
 results:                  # `make results` (not a DVC stage): the evaluation at power
-  trials: 360             # paired trials per group: ±4.5 SR-5 points against initial (320 gave ±4.6)
+  trials: 400             # paired trials per group: ±4.5 SR-5 points against initial (360 gave ±4.50 once)
   oracle_views: 16
   bootstrap: 4000
 compute:

@@ -288,7 +288,7 @@ class ResultsConfig(_Section):
     Never a DVC param (``results`` is not a stage): the evaluate settings apply, with these
     overrides; no decluttering, no quality scoring of the methods' views (no correlation)."""
 
-    trials: int = Field(360, ge=1, description="paired trials per group (±4.5 SR-5 points)")
+    trials: int = Field(400, ge=1, description="paired trials per group (±4.5 SR-5 points)")
     oracle_views: int = Field(16, ge=1, description="the oracle's scored candidate views")
     bootstrap: int = Field(4000, ge=100)
 

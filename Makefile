@@ -2,11 +2,12 @@
 SHELL := /bin/bash
 VENV := .venv
 STAMP := $(VENV)/.installed
+CGN_STAMP := $(VENV)/.installed-cgn
 export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export MUJOCO_GL := egl
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup repro paper ablations results test test-fast lint bench lock upgrade-check
+.PHONY: setup setup-cgn repro paper ablations results test test-fast lint bench lock upgrade-check
 
 LOCK := requirements.lock
 
@@ -15,6 +16,13 @@ $(STAMP): $(LOCK) pyproject.toml scripts/setup.sh
 	./scripts/setup.sh
 
 setup: $(STAMP)
+
+# the optional Contact-GraspNet detector / quality function (requirements-cgn.lock; torch-cluster
+# compiles from source, ~10 min on 2 cores); `make repro` on the default profile does not need it
+$(CGN_STAMP): $(STAMP) requirements-cgn.lock scripts/setup_cgn.sh
+	./scripts/setup_cgn.sh
+
+setup-cgn: $(CGN_STAMP)
 
 repro: $(STAMP)
 	dvc repro
@@ -34,11 +42,12 @@ ablations: $(STAMP)  ## the paper's ablations (Tables II-VII) as dvc experiments
 # plots/results/ (RESULTS_ARGS: e.g. --params profiles/... or --trials N)
 RESULTS_ARGS ?=
 
-results: $(STAMP)  ## the README's headline tables (~20 min on 2 idle cores at results.trials = 400)
+results: $(CGN_STAMP)  ## the README's headline tables (~20 min on 2 idle cores at results.trials = 400)
 	mvp results --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/results.json --report reports/results.md --plots plots/results $(RESULTS_ARGS)
 
-test: $(STAMP)
-	pytest -q
+# every test, Contact-GraspNet's included (MVP_REQUIRE_CGN=1: its tests fail, not skip, without it)
+test: $(CGN_STAMP)
+	MVP_REQUIRE_CGN=1 pytest -q
 
 test-fast: $(STAMP)  ## the inner loop: everything but the dvc pipeline tests
 	pytest -q -m "not slow"
@@ -58,8 +67,12 @@ LOCK_ARGS = pyproject.toml scripts/lock-build.in --extra dev --generate-hashes \
 	--python-version 3.11 --python-platform x86_64-manylinux_2_36 \
 	--find-links $(FIND_LINKS) --no-emit-find-links --custom-compile-command 'make lock'
 
+PLATFORM_ARGS = --python-version 3.11 --python-platform x86_64-manylinux_2_36 \
+	--find-links $(FIND_LINKS) --no-emit-find-links --custom-compile-command 'make lock'
+
 lock: $(STAMP)
 	uv pip compile --quiet $(LOCK_ARGS) $(if $(UPGRADE),--upgrade) -o $(LOCK)
+	python scripts/lock_cgn.py $(PLATFORM_ARGS)
 
 # Meet the next release before users do: the newest versions within pyproject's ranges, in a
 # scratch venv, with `make test-fast`'s tests; prints what would change against the lock.

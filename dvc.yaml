@@ -46,6 +46,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/grasps/antipodal.py
       - pipeline/grasps/collision.py
+      - pipeline/grasps/contact_graspnet.py
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
       - pipeline/io.py
@@ -59,6 +60,7 @@ stages:
       - pipeline/quality
       - pipeline/rng.py
       - pipeline/scoring.py
+      - pipeline/sim/camera.py
       - pipeline/sim/catalog.py
       - ${objects.mesh_dir}
     params:
@@ -81,6 +83,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/grasps/antipodal.py
       - pipeline/grasps/collision.py
+      - pipeline/grasps/contact_graspnet.py
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
       - pipeline/io.py
@@ -95,6 +98,7 @@ stages:
       - pipeline/quality
       - pipeline/rng.py
       - pipeline/scoring.py
+      - pipeline/sim/camera.py
     params:
       - optimum
     outs:

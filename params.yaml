@@ -111,6 +111,8 @@ results:                  # `make results` (not a DVC stage): the evaluation at 
   trials: 400             # paired trials per group: ±4.5 SR-5 points against initial (360 gave ±4.50 once)
   oracle_views: 16
   bootstrap: 4000
+  cgn_trials: 150         # Contact-GraspNet's paired trials per group (its own pass, first trials' scenes; 0 = off)
+  cgn_methods: [initial, optimized, label, heuristic, random]
 compute:
   scheduler: local
   workers: 2

@@ -30,7 +30,7 @@ Range = tuple[float, float]
 # model.point_encoders: the sets registered in pipeline.model.registry (one place to add one)
 PointEncoderSet = Literal[tuple(POINT_ENCODER_SETS)]  # type: ignore[valid-type]
 # evaluate.detectors: pipeline.evaluation.DETECTORS (tests/test_config.py checks they agree)
-Detector = Literal["antipodal", "tsdf"]
+Detector = Literal["antipodal", "tsdf", "contact_graspnet"]
 
 
 def _check_range(name: str, r: Range, lo: float | None = None, hi: float | None = None) -> None:
@@ -291,6 +291,16 @@ class ResultsConfig(_Section):
     trials: int = Field(400, ge=1, description="paired trials per group (±4.5 SR-5 points)")
     oracle_views: int = Field(16, ge=1, description="the oracle's scored candidate views")
     bootstrap: int = Field(4000, ge=100)
+    cgn_trials: int = Field(
+        150,
+        ge=0,
+        description="paired trials per group for the contact_graspnet detector, on the first "
+        "trials' scenes and views (0 = off; skipped when evaluate.detectors lists it already)",
+    )
+    cgn_methods: tuple[str, ...] = Field(
+        ("initial", "optimized", "label", "heuristic", "random"),
+        description="the relooks the contact_graspnet pass runs (initial first)",
+    )
 
 
 class ComputeConfig(_Section):

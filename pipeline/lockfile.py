@@ -5,7 +5,8 @@
 installed distributions (``importlib.metadata``), so a version that drifted from the lock fails
 a fast test instead of surprising a user, and ``make upgrade-check`` can say what a newer
 resolution would change.  Standard library only: set-up runs it before anything else is
-installed.  Usage: ``python -m pipeline.lockfile check|extras [requirements.lock]``.
+installed.  Usage: ``python -m pipeline.lockfile check|extras [LOCK ...]`` (several locks are
+read as their union: ``requirements.lock`` plus the optional ``requirements-cgn.lock``).
 """
 
 from __future__ import annotations
@@ -30,6 +31,27 @@ def read_pins(text: str) -> dict[str, str]:
     pins = {normalise(n): v for n, v in PIN.findall(text)}
     if not pins:
         raise ValueError("no `name==version` pins found: is this a requirements lock?")
+    return pins
+
+
+def blocks(text: str) -> dict[str, str]:
+    """A uv/pip-compile lock -> {normalised name: its entry} (the pin line, hashes and comments)."""
+    out: dict[str, str] = {}
+    for entry in re.split(r"(?m)^(?=[A-Za-z0-9])", text):
+        m = PIN.match(entry)
+        if m:
+            out[normalise(m.group(1))] = entry if entry.endswith("\n") else entry + "\n"
+    return out
+
+
+def read_locks(paths: list[Path]) -> dict[str, str]:
+    """The union of several locks' pins; a package pinned to two versions is an error."""
+    pins: dict[str, str] = {}
+    for path in paths:
+        for name, version in read_pins(path.read_text()).items():
+            if pins.get(name, version) != version:
+                raise ValueError(f"{path}: {name}=={version}, another lock pins {pins[name]}")
+            pins[name] = version
     return pins
 
 
@@ -64,16 +86,31 @@ def drift(pins: dict[str, str], have: dict[str, str]) -> Drift:
     return Drift(changed, missing, extra)
 
 
+def select(argv: list[str]) -> int:
+    """``select LOCK NAME...``: those entries of LOCK, as a requirements file on stdout."""
+    got = blocks(Path(argv[1]).read_text())
+    names = [normalise(n) for n in argv[2:]]
+    absent = [n for n in names if n not in got]
+    if absent:
+        print(f"{argv[1]} does not pin {absent}", file=sys.stderr)
+        return 1
+    print("".join(got[n] for n in names), end="")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     cmd = argv[0] if argv else "check"
-    lock = Path(argv[1] if len(argv) > 1 else "requirements.lock")
-    pins = read_pins(lock.read_text())
+    if cmd == "select":
+        return select(argv)
+    locks = [Path(a) for a in argv[1:]] or [Path("requirements.lock")]
+    lock = " + ".join(str(p) for p in locks)
+    pins = read_locks(locks)
     d = drift(pins, installed())
     if cmd == "extras":  # names to uninstall so the venv is exactly the lock
         print(" ".join(d.extra))
         return 0
     if cmd != "check":
-        print(f"usage: python -m pipeline.lockfile check|extras [LOCK] (got {cmd!r})")
+        print(f"usage: python -m pipeline.lockfile check|extras [LOCK ...] (got {cmd!r})")
         return 2
     if d:
         print(f"this environment differs from {lock}:\n{d.describe()}\nrun `make setup`")

@@ -37,9 +37,12 @@ if ! .venv/bin/python -m pip install -q --require-hashes --no-deps -r "$LOCK"; t
   echo "  serves a different build than the one locked: run 'make lock' on purpose and commit it." >&2
   exit 1
 fi
-extra=$(.venv/bin/python -m pipeline.lockfile extras "$LOCK")
+locks=("$LOCK")
+# the optional Contact-GraspNet stack stays when it was installed (scripts/setup_cgn.sh)
+[ -f .venv/.installed-cgn ] && locks+=(requirements-cgn.lock)
+extra=$(.venv/bin/python -m pipeline.lockfile extras "${locks[@]}")
 if [ -n "$extra" ]; then
-  echo "setup: removing packages not in $LOCK: $extra"
+  echo "setup: removing packages not in ${locks[*]}: $extra"
   # shellcheck disable=SC2086
   .venv/bin/python -m pip uninstall -q -y $extra
 fi

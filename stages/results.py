@@ -29,24 +29,29 @@ def results(
     report: Annotated[Path, typer.Option(help="markdown report")] = Path("reports/results.md"),
     plots: Annotated[Path, typer.Option(help="folder of figures")] = Path("plots/results"),
     trials: Annotated[int | None, typer.Option(help="override results.trials")] = None,
+    cgn_trials: Annotated[
+        int | None,
+        typer.Option(help="override results.cgn_trials (Contact-GraspNet's trials; 0 = off)"),
+    ] = None,
     params: ParamsOpt = Path("params.yaml"),
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
 ) -> None:
     """Run ``results.trials`` paired trials per group; write metrics, report and figures."""
     from pipeline.config import ResultsConfig, load_params
-    from pipeline.evaluation import evaluate as run_evaluation
     from pipeline.evaluation import results_params, world_mean_offset, write_outputs
+    from pipeline.evaluation.run import evaluate_results
 
     p = load_params(params)
-    if trials is not None:
-        r = ResultsConfig.model_validate({**p.results.model_dump(), "trials": trials})
+    over = {k: v for k, v in (("trials", trials), ("cgn_trials", cgn_trials)) if v is not None}
+    if over:
+        r = ResultsConfig.model_validate({**p.results.model_dump(), **over})
         p = p.model_copy(update={"results": r})
     p = results_params(p)
     compute = compute_of(p, workers, scheduler)
     opt = read_optima(optima)
     offset = world_mean_offset(samples)
-    m, res = run_evaluation(p, checkpoint, opt, compute, world_offset=offset, results_mode=True)
+    m, res, p = evaluate_results(p, checkpoint, opt, compute, world_offset=offset)
     write_outputs(m, res, p, metrics, report, plots, title="Results")
     echo_summary(m, p, "results", f"{metrics}, {report}, {plots}")
 

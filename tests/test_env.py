@@ -6,26 +6,69 @@ import re
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
+import pytest
 from packaging.requirements import Requirement
 
 from pipeline import lockfile
 from tests.conftest import REPO
 
 LOCK = REPO / "requirements.lock"
+CGN_LOCK = REPO / "requirements-cgn.lock"
+# scripts/setup_cgn.sh leaves this stamp in the venv it installed the optional extra into
+CGN_INSTALLED = (Path(sys.prefix) / ".installed-cgn").exists()
 
 
 def pins() -> dict[str, str]:
-    return lockfile.read_pins(LOCK.read_text())
+    """The pins this venv must match: the main lock, plus the cgn lock once it is installed."""
+    return lockfile.read_locks([LOCK, CGN_LOCK] if CGN_INSTALLED else [LOCK])
 
 
 def test_installed_versions_equal_the_lock():
+    locks = [LOCK, CGN_LOCK] if CGN_INSTALLED else [LOCK]
     d = lockfile.drift(pins(), lockfile.installed())
     assert not d, (
-        f"the installed environment differs from {LOCK.name}:\n{d.describe()}\n"
+        f"the installed environment differs from {' + '.join(p.name for p in locks)}:\n"
+        f"{d.describe()}\n"
         "run `make setup` (it installs exactly the lock and removes what it does not name); "
         "if the lock itself is out of date, `make lock` on purpose"
     )
+
+
+def test_the_cgn_lock_adds_to_the_main_lock_and_pins_the_extra():
+    main, cgn = lockfile.blocks(LOCK.read_text()), lockfile.blocks(CGN_LOCK.read_text())
+    assert cgn and not set(cgn) & set(main), "requirements-cgn.lock repeats main-lock packages"
+    assert all("--hash=sha256:" in b for b in cgn.values()), "unhashed entry: `make lock`"
+    extra = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    everything = {
+        **lockfile.read_pins(LOCK.read_text()),
+        **lockfile.read_pins(CGN_LOCK.read_text()),
+    }
+    for line in extra["optional-dependencies"]["cgn"]:
+        r = Requirement(line)
+        name = lockfile.normalise(r.name)
+        assert name in everything, f"cgn extra {r.name} is in neither lock: `make lock`"
+        assert r.specifier.contains(everything[name], prereleases=True), name
+    nodeps = (REPO / "scripts" / "lock-cgn-nodeps.in").read_text()
+    for name, version in lockfile.read_pins(nodeps).items():
+        assert lockfile.read_pins(cgn[name]) == {name: version}
+
+
+def test_lock_union_refuses_two_versions_of_one_package(tmp_path):
+    a, b = tmp_path / "a.lock", tmp_path / "b.lock"
+    a.write_text("numpy==2.0.0 \\\n    --hash=sha256:00\n")
+    b.write_text("numpy==2.1.0 \\\n    --hash=sha256:11\nscipy==1.0 \\\n    --hash=sha256:22\n")
+    with pytest.raises(ValueError, match="numpy"):
+        lockfile.read_locks([a, b])
+    assert lockfile.read_locks([a]) == {"numpy": "2.0.0"}
+    sel = subprocess.run(
+        [sys.executable, "-m", "pipeline.lockfile", "select", str(b), "scipy"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
+    assert sel.returncode == 0 and sel.stdout == "scipy==1.0 \\\n    --hash=sha256:22\n"
 
 
 def test_drift_is_detected_when_a_version_differs():
@@ -34,7 +77,7 @@ def test_drift_is_detected_when_a_version_differs():
     locked = pins()
     name = "mujoco"
     bumped = LOCK.read_text().replace(f"{name}=={locked[name]}", f"{name}==0.0.1")
-    d = lockfile.drift(lockfile.read_pins(bumped), have)
+    d = lockfile.drift({**locked, **lockfile.read_pins(bumped)}, have)
     assert d.changed == {name: ("0.0.1", have[name])}
     assert not d.missing and bool(d)
     d2 = lockfile.drift({**locked, "not-a-package": "1.0"}, have)

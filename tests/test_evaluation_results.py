@@ -280,17 +280,31 @@ def test_results_command_on_the_tiny_profile(tmp_path, params_file):
     from stages.cli import app
 
     params = params_file(
-        results__trials=2, results__oracle_views=2, results__bootstrap=200, evaluate__trials=80
+        results__trials=2,
+        results__oracle_views=2,
+        results__bootstrap=200,
+        results__cgn_methods=["initial", "optimized", "label"],
+        evaluate__trials=80,
     )
     p, ck, optima, samples = stage_inputs(tmp_path, params)
     out = tmp_path / "out"
     args = ["results", "--checkpoint", str(ck), "--optima", str(optima), "--samples", str(samples)]
     args += ["--params", str(params), "--metrics", str(out / "results.json")]
     args += ["--report", str(out / "results.md"), "--plots", str(out / "plots")]
-    res = CliRunner().invoke(app, args)
+    from tests.test_contact_graspnet import REQUIRED, C
+
+    cgn = REQUIRED or C.available()  # its second pass: 1 trial per group on 3 methods
+    res = CliRunner().invoke(app, [*args, "--cgn-trials", "1" if cgn else "0"])
     assert res.exit_code == 0, res.output
     m = json.loads((out / "results.json").read_text())
     assert m["timing"]["trials"] == 4 and m["declutter"]["rounds"] == 0  # results.trials x 2
+    if cgn:
+        t = m["timing"]["contact_graspnet"]
+        assert t["trials"] == 2 and t["methods"] == ["initial", "optimized", "label"]
+        for g in ("similar", "novel"):
+            assert set(m["contact_graspnet"][g]) == {"initial", "optimized", "label"}
+            assert set(m["ci"]["contact_graspnet"][g]) >= {"optimized", "label", "optimized-label"}
+        assert "`contact_graspnet` ran as a second pass" in (out / "results.md").read_text()
     assert m["timing"]["results_mode"] is True and m["timing"].get("mean_quality_views", 0) >= 0
     for det in ("antipodal", "tsdf"):
         for g in ("similar", "novel"):
@@ -328,7 +342,8 @@ def test_make_results_on_the_tiny_profile(tmp_path, params_file):
     out = tmp_path / "out"
     args = (
         f"--checkpoint {ck} --optima {optima} --samples {samples} --params {params} "
-        f"--metrics {out}/results.json --report {out}/results.md --plots {out}/plots"
+        f"--metrics {out}/results.json --report {out}/results.md --plots {out}/plots "
+        "--cgn-trials 0"  # the Contact-GraspNet pass is tested above (test_results_command)
     )
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     res = subprocess.run(
@@ -339,6 +354,8 @@ def test_make_results_on_the_tiny_profile(tmp_path, params_file):
             "--no-print-directory",
             "-o",
             ".venv/.installed",
+            "-o",
+            ".venv/.installed-cgn",
             "results",
             f"RESULTS_ARGS={args}",
         ],

@@ -17,6 +17,7 @@ row there.  SR in %, differences in percentage points, 95 % paired-bootstrap per
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from collections.abc import Sequence
@@ -40,6 +41,16 @@ def method_counts(results: Sequence[TrialResult], method: str, detector: str, to
     return counts_from_outcomes([r.views[method].outcomes[detector] for r in results], top_n)
 
 
+def ran(r: TrialResult, detector: str) -> TrialResult | None:
+    """``r`` with only the views ``detector`` ran on (None when it ran on none): a detector may
+    run on fewer methods and trials than the others (``results.cgn_trials``)."""
+    views = {m: v for m, v in r.views.items() if detector in v.outcomes}
+    if not views:
+        return None
+    extra = [v for v in r.extra if detector in v.outcomes]
+    return dataclasses.replace(r, views=views, extra=extra)
+
+
 def _both(rs: Sequence[TrialResult], *methods: str) -> list[TrialResult]:
     return [r for r in rs if all(m in r.views for m in methods)]
 
@@ -61,13 +72,15 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
     coverage: dict[str, Any] = {}
     for det in ev.detectors:
         out[det], ci[det], reasons[det], per_object[det] = {}, {}, {}, {}
+        det_results = [x for x in (ran(r, det) for r in results) if x is not None]
         for group in GROUPS:
-            rs = [r for r in results if r.group == group]
+            rs = [r for r in det_results if r.group == group]
             if not rs:
                 continue
             out[det][group], ci[det][group], reasons[det][group] = {}, {}, {}
             methods = [m for m in METHODS if any(m in r.views for r in rs)]
-            coverage[group] = {m: sum(m in r.views for r in rs) for m in methods}
+            # the first detector's (every trial and method); a later one may run on fewer
+            coverage.setdefault(group, {m: sum(m in r.views for r in rs) for m in methods})
 
             def stream(*name: Any, _det=det, _group=group):
                 return item_rng(params.seed, Stream.EVALUATE, "bootstrap", _det, _group, *name)
@@ -135,7 +148,7 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
                 o: {m: 100.0 * float(np.mean(x)) for m, x in sorted(d.items())}
                 for o, d in sorted(objs.items())
             }
-        views = [v for r in results for v in (*r.views.values(), *r.extra)]
+        views = [v for r in det_results for v in (*r.views.values(), *r.extra)]
         q = np.array([v.quality for v in views], dtype=np.float64)
         s = np.array([sum(v.outcomes[det]) / ev.top_n for v in views])
         keep = np.isfinite(q)

@@ -72,10 +72,33 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
         "decision = time to choose the view (s).",
         "",
     ]
+    # a detector run as a second, smaller pass (results.cgn_trials) has its own timing entry
+    passes = {k: v for k, v in metrics["timing"].items() if isinstance(v, dict)}
+    for d, t in passes.items():
+        pw = [
+            half_width(metrics["ci"][d][g][m]["sr5"])
+            for g in groups
+            if g in metrics["ci"].get(d, {})
+            for m in metrics["ci"][d][g]
+            if m in METHODS
+        ]
+        lines += [
+            f"`{d}` ran as a second pass: {t['trials']} trials in all, the first trials of each "
+            f"group (the same scenes and camera poses), on {', '.join(t['methods'])} only"
+            + (
+                f"; its paired intervals against initial reach ±{max(pw):.1f} SR-5 points"
+                if pw
+                else ""
+            )
+            + f" ({t['wall_s'] / 60:.0f} min).",
+            "",
+        ]
     widths = [
         half_width(metrics["ci"][d][g][m]["sr5"])
         for d in ev.detectors
+        if d not in passes
         for g in groups
+        if g in metrics["ci"][d]
         for m in metrics["ci"][d][g]
         if m in METHODS
     ]
@@ -131,6 +154,8 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
                 if r:
                     tr.append(r["travel_m"])
                     dc.append(r["decision_s"])
+            if not tr:
+                continue  # the detector did not run on this method
             lines.append(
                 f"| {det} | {LABELS[m]} | "
                 + " | ".join(cells)
@@ -145,7 +170,7 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
     ]
     for det in ev.detectors:
         for g in groups:
-            for m, d in metrics["ci"][det][g].items():
+            for m, d in metrics["ci"][det].get(g, {}).items():
                 if m in METHODS:
                     lines.append(f"| {det} | {g} | {m} | {_ci(d['sr5'])} | {_ci(d['sr1'])} |")
     lines += [
@@ -158,7 +183,7 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
     for det in ev.detectors:
         for g in groups:
             for m in DECISIVE:
-                d = metrics["ci"][det][g].get(f"optimized-{m}")
+                d = metrics["ci"][det].get(g, {}).get(f"optimized-{m}")
                 if d is not None:
                     lines.append(
                         f"| {det} | {g} | optimized − {m} | {_ci(d['sr5'])} | "
@@ -177,7 +202,7 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
         for g in groups:
             for ref in SHARES:
                 key = f"share_{ref}"
-                if key not in metrics["ci"][det][g]:
+                if key not in metrics["ci"][det].get(g, {}):
                     continue
                 s = metrics["ci"][det][g][key]
                 cell = (

@@ -70,6 +70,7 @@ def prepare_job(
     repo_root: Path | str = ".",
     world_offset: tuple[float, float, float] | None = None,
     results_mode: bool = False,
+    methods: tuple[str, ...] | None = None,
 ) -> Job:
     """Validate inputs before any trial runs: checkpoint vs model config, detectors, groups,
     the novel mesh folder."""
@@ -77,6 +78,12 @@ def prepare_job(
 
     load_model(checkpoint, params.model)  # MvpError: missing, foreign or other model config
     resolve_detectors(params.evaluate.detectors)
+    if methods is not None:
+        bad = [m for m in methods if m not in METHODS]
+        if bad or not methods or methods[0] != "initial":
+            raise MvpError(
+                f"methods {list(methods)}: list 'initial' first, then relooks from {list(METHODS)}"
+            )
     cat = eval_catalog(params, repo_root)
     groups = {g: tuple(i for i, o in enumerate(cat) if o.group == g) for g in GROUPS}
     groups = {g: v for g, v in groups.items() if v}
@@ -101,6 +108,7 @@ def prepare_job(
         cat,
         world_offset,
         results_mode,
+        methods,
     )
 
 
@@ -136,12 +144,13 @@ def evaluate(
     repo_root: Path | str = ".",
     world_offset: tuple[float, float, float] | None = None,
     results_mode: bool = False,
+    methods: tuple[str, ...] | None = None,
 ) -> tuple[dict, list]:
     """Run every trial and declutter round; returns (metrics, trial results in trial order)."""
     from pipeline.evaluation import run as self_module
     from pipeline.parallel import map_items
 
-    job = prepare_job(params, checkpoint, optima, repo_root, world_offset, results_mode)
+    job = prepare_job(params, checkpoint, optima, repo_root, world_offset, results_mode, methods)
     ev = params.evaluate
     t = time.perf_counter()
     tasks: list[tuple] = [("trial", job, g, i) for g in job.groups for i in range(ev.trials)]
@@ -162,3 +171,77 @@ def evaluate(
         }
     )
     return finite(metrics), results
+
+
+CGN = "contact_graspnet"
+
+
+def merge_detector(results: list, extra: list, detector: str) -> None:
+    """Add ``detector``'s outcomes from a second pass (``extra``: the same trials, fewer methods)
+    to ``results`` in place.  The pass must have seen the very same camera poses: a trial or view
+    that differs means the two passes are not paired, and is an error, not a silent mix."""
+    index = {(r.group, r.trial): r for r in results}
+    for x in extra:
+        r = index.get((x.group, x.trial))
+        if r is None or r.object_id != x.object_id:
+            raise MvpError(f"{detector} pass: trial {x.group}/{x.trial} is not in the main run")
+        for m, v in x.views.items():
+            main = r.views.get(m)
+            if main is None or not np.array_equal(main.cam_pose, v.cam_pose):
+                raise MvpError(
+                    f"{detector} pass: trial {x.group}/{x.trial} method {m!r} looked from another "
+                    "pose than the main run; the passes are not paired"
+                )
+            main.outcomes[detector] = v.outcomes[detector]
+            main.reasons[detector] = v.reasons[detector]
+            if detector in v.best:
+                main.best[detector] = v.best[detector]
+
+
+def evaluate_results(
+    params: Params,
+    checkpoint: Path | str,
+    optima: Mapping[str, Any],
+    compute: ComputeConfig,
+    repo_root: Path | str = ".",
+    world_offset: tuple[float, float, float] | None = None,
+) -> tuple[dict, list, Params]:
+    """``mvp results``: every trial with ``evaluate.detectors``, then (``results.cgn_trials``)
+    Contact-GraspNet on the first trials' scenes and the ``results.cgn_methods`` views only, on
+    the same poses.  Returns (metrics, trial results, the params the report reads)."""
+    metrics, results = evaluate(
+        params, checkpoint, optima, compute, repo_root, world_offset, results_mode=True
+    )
+    r, ev = params.results, params.evaluate
+    if r.cgn_trials == 0 or CGN in ev.detectors:
+        return metrics, results, params
+    from pipeline.grasps.contact_graspnet import INSTALL_HINT, available
+
+    if not available():
+        raise MvpError(f"results.cgn_trials={r.cgn_trials}: {INSTALL_HINT}; or pass --cgn-trials 0")
+    p2 = params.model_copy(
+        update={
+            "evaluate": ev.model_copy(
+                update={"detectors": (CGN,), "trials": min(r.cgn_trials, ev.trials)}
+            )
+        }
+    )
+    t = time.perf_counter()
+    m2, extra = evaluate(
+        p2, checkpoint, optima, compute, repo_root, world_offset, True, tuple(r.cgn_methods)
+    )
+    merge_detector(results, extra, CGN)
+    p_all = params.model_copy(
+        update={"evaluate": ev.model_copy(update={"detectors": (*ev.detectors, CGN)})}
+    )
+    merged = aggregate(results, [], p_all)
+    merged["timing"] = {
+        **metrics["timing"],
+        CGN: {
+            "wall_s": time.perf_counter() - t,
+            "trials": m2["timing"]["trials"],
+            "methods": list(r.cgn_methods),
+            **{k: v for k, v in m2["timing"].items() if k.startswith("mean_")},
+        },
+    }
+    return finite(merged), results, p_all

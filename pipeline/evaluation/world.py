@@ -68,7 +68,17 @@ def _detect_tsdf(view: View, rng: np.random.Generator, params: Params) -> Grasps
     return detect_tsdf(view.depth, view.mask, view.intrinsics, view.scene_points, rng, view.table)
 
 
-DETECTORS: dict[str, DetectFn] = {"antipodal": _detect_antipodal, "tsdf": _detect_tsdf}
+def _detect_contact_graspnet(view: View, rng: np.random.Generator, params: Params) -> Grasps:
+    from pipeline.grasps.contact_graspnet import detect_depth
+
+    return detect_depth(view.depth, view.mask, view.intrinsics, view.cam_pose, rng, view.table)
+
+
+DETECTORS: dict[str, DetectFn] = {
+    "antipodal": _detect_antipodal,
+    "tsdf": _detect_tsdf,
+    "contact_graspnet": _detect_contact_graspnet,  # optional extra: `make setup-cgn`
+}
 
 
 def resolve_detectors(names_: Sequence[str]) -> dict[str, DetectFn]:
@@ -140,6 +150,7 @@ class Job:
     objects: tuple = ()  # the catalog, shipped to workers (rebuilding it costs ~12 s each)
     world_offset: tuple[float, float, float] | None = None
     results_mode: bool = False  # `mvp results`: no per-view quality, no extra views
+    methods: tuple[str, ...] | None = None  # the relooks run (None = every registered one)
 
     def catalog(self) -> tuple:
         return self.objects or _catalog(self.params.objects.model_dump_json(), self.repo_root)

@@ -20,6 +20,7 @@ render:
   n_points: 512
   scene_points: 512
 scoring:
+  quality: grasp
   repeats: 1
   top_k: 5
 optimum:

@@ -28,10 +28,15 @@ if [ ${#missing[@]} -gt 0 ]; then
   fi
 fi
 
+if $PY -m pipeline.lockfile check requirements.lock "$LOCK" >/dev/null 2>&1; then
+  echo "setup-cgn: .venv already matches requirements.lock + $LOCK"
+  touch .venv/.installed-cgn
+  exit 0
+fi
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 printf '[build_ext]\nparallel = %s\n' "${MAX_JOBS:-$(nproc)}" >"$tmp/setup.cfg"
-echo "setup-cgn: installing $LOCK into .venv (torch-cluster compiles from source)"
+echo "setup-cgn: installing $LOCK into .venv (torch-cluster compiles from source: ~6 min on 2 cores)"
 start=$(date +%s)
 if ! DIST_EXTRA_CONFIG="$tmp/setup.cfg" \
     $PY -m pip install -q --require-hashes --no-deps --no-build-isolation -r "$LOCK"; then

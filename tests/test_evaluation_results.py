@@ -368,3 +368,41 @@ def test_make_results_on_the_tiny_profile(tmp_path, params_file):
     m = json.loads((out / "results.json").read_text())
     assert m["timing"]["trials"] == 2 and "optimized-label" in m["ci"]["antipodal"]["similar"]
     assert (out / "results.md").read_text().startswith("# Results")
+
+
+def test_merge_detector_adds_a_second_pass_only_where_it_ran(setup):  # noqa: F811
+    """results.cgn_trials: the second pass's outcomes join the main run's views on the same
+    poses; a method it did not run (here one sharing its view object with optimized, as
+    `dataclasses.replace` leaves it) gets none; a pass from other poses is refused."""
+    from dataclasses import replace
+
+    from pipeline.evaluation.run import merge_detector
+
+    p, _ = setup(evaluate__detectors=["antipodal", "contact_graspnet"], evaluate__bootstrap=200)
+    main = [_trial("similar", t, {"initial": 1, "optimized": 2, "random": 0}) for t in range(30)]
+    for r in main:  # optimized_aimed looked from the same pose: the same dicts
+        r.views["optimized_aimed"] = replace(r.views["optimized"])
+    extra = []
+    for t in range(20):
+        x = _trial("similar", t, {"initial": 0, "optimized": 3})
+        for v in x.views.values():
+            v.outcomes["contact_graspnet"] = v.outcomes.pop("antipodal")
+            v.reasons["contact_graspnet"] = v.reasons.pop("antipodal")
+        extra.append(x)
+    merge_detector(main, extra, "contact_graspnet")
+    assert "contact_graspnet" in main[0].views["optimized"].outcomes
+    assert "contact_graspnet" not in main[0].views["optimized_aimed"].outcomes
+    assert "contact_graspnet" not in main[0].views["random"].outcomes
+    assert "contact_graspnet" not in main[25].views["optimized"].outcomes
+    m = ev.aggregate(main, [], p)
+    assert set(m["contact_graspnet"]["similar"]) == {"initial", "optimized"}
+    assert m["contact_graspnet"]["similar"]["optimized"]["sr5"] == pytest.approx(60.0)
+    assert m["ci"]["contact_graspnet"]["similar"]["optimized"]["sr5"]["diff"] == pytest.approx(60)
+    assert m["coverage"]["similar"]["initial"] == 30  # the main detector's trials
+    assert set(m["antipodal"]["similar"]) == {"initial", "optimized", "optimized_aimed", "random"}
+    ev.report_markdown(m, p)
+    moved = [_trial("similar", 0, {"initial": 0})]
+    moved[0].views["initial"].cam_pose = np.ones(7)
+    moved[0].views["initial"].outcomes["contact_graspnet"] = [False] * 5
+    with pytest.raises(MvpError, match="not paired"):
+        merge_detector(main, moved, "contact_graspnet")

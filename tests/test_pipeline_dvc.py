@@ -29,6 +29,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from pipeline.grasps.contact_graspnet import available as cgn_available
 from tests.conftest import REPO, TINY_PROFILE, box_obj, prism_obj
 
 pytestmark = pytest.mark.slow
@@ -268,6 +269,34 @@ def test_editing_a_mesh_reruns_from_render(scratch):
     # the object id follows the mesh bytes: every downstream artifact changes
     assert ran == set(p.stages), ran
     assert out_hashes(p.lock(), ["render"]) != out_hashes(before, ["render"])
+
+
+@pytest.mark.skipif(
+    os.environ.get("MVP_REQUIRE_CGN") != "1" and not cgn_available(),
+    reason="the optional cgn extra is not installed (`make setup-cgn`)",
+)
+def test_exp_run_with_contact_graspnet_quality_rescores_and_relabels(scratch):
+    """`dvc exp run -S scoring.quality=contact_graspnet`: the learned detector labels the views
+    (issue 16): score onward reruns, render does not, and every object gets an optimum."""
+    p = scratch
+    before = p.lock()
+    t0 = time.perf_counter()
+    res = sh(p.root, "dvc", "exp", "run", "-S", "scoring.quality=contact_graspnet", *p.targets)
+    print(f"dvc exp run (contact_graspnet quality): {time.perf_counter() - t0:.1f} s")
+    ran = set(RUNNING.findall(res.stdout + res.stderr))
+    try:
+        after = p.lock()
+        assert "score" in ran and "render" not in ran, ran
+        assert after["render"] == before["render"]
+        assert out_hashes(after, ["score"]) != out_hashes(before, ["score"])
+        assert after["score"]["params"]["params.yaml"]["scoring"]["quality"] == "contact_graspnet"
+        optima = json.loads((p.root / "data" / "optima.json").read_text())
+        assert len(optima) == len(MESHES)
+        assert all(o["status"] in ("ok", "fallback") for o in optima.values()), optima
+    finally:  # back to the committed params and outputs for the other tests
+        sh(p.root, "git", "checkout", "--", ".")
+        sh(p.root, "dvc", "checkout", "-q", "-f")
+    assert p.status() == {}
 
 
 # --- remote round trip -----------------------------------------------------------------------

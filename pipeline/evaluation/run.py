@@ -192,10 +192,12 @@ def merge_detector(results: list, extra: list, detector: str) -> None:
                     f"{detector} pass: trial {x.group}/{x.trial} method {m!r} looked from another "
                     "pose than the main run; the passes are not paired"
                 )
-            main.outcomes[detector] = v.outcomes[detector]
-            main.reasons[detector] = v.reasons[detector]
+            # new dicts: methods that share a pose share their dicts (dataclasses.replace), and a
+            # method the pass did not run must not pick up its outcomes through them
+            main.outcomes = {**main.outcomes, detector: v.outcomes[detector]}
+            main.reasons = {**main.reasons, detector: v.reasons[detector]}
             if detector in v.best:
-                main.best[detector] = v.best[detector]
+                main.best = {**main.best, detector: v.best[detector]}
 
 
 def evaluate_results(

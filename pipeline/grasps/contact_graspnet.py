@@ -51,6 +51,7 @@ CROP_MIN_M, CROP_MAX_M = 0.3, 0.6  # upstream's extract_3d_cam_boxes
 MIN_POINTS = 20  # fewer target points than this = nothing to grasp (as the other detectors)
 CLEARANCE_M = 0.005  # pad-to-surface gap on each side when the hand opens (as antipodal)
 TABLE_TOL_M = 0.002
+GRASP_BLOCK = 128  # grasps fitted and box-tested at once (bounds the (grasps, points) arrays)
 # forward()'s width clamp is gripper_width / 2: pass twice the stroke so widths reach 8 cm
 _WIDTH_ARG = 2 * gripper.MAX_OPENING_M
 
@@ -266,13 +267,20 @@ def detect_cloud(
     back = np.linalg.inv(M)  # camera <- input frame
     contacts = contacts[target] @ back[:3, :3].T + back[:3, 3]
     poses = np.einsum("ij,gjk->gik", back, poses[target])
-    centres, axis, openings = fit_to_cloud(contacts, poses, pts[on_obj].astype(np.float64))
-    out = poses.copy()
-    out[:, :3, 0] = axis
-    out[:, :3, 1] = np.cross(out[:, :3, 2], axis)
-    out[:, :3, 3] = centres
-    ok = openings <= gripper.MAX_OPENING_M
-    ok &= ~_collides(out, openings, pts[on_obj], pts[~on_obj], table)
+    obj, scene = pts[on_obj], pts[~on_obj]
+    out, openings = poses.copy(), np.zeros(len(poses))
+    ok = np.zeros(len(poses), dtype=bool)
+    # in blocks of grasps: the fit and the box tests hold (grasps, points) temporaries, which
+    # for 2048 contacts on a high-resolution view would reach gigabytes
+    for s in range(0, len(poses), GRASP_BLOCK):
+        b = slice(s, s + GRASP_BLOCK)
+        centres, axis, openings[b] = fit_to_cloud(contacts[b], poses[b], obj.astype(np.float64))
+        out[b, :3, 0] = axis
+        out[b, :3, 1] = np.cross(out[b, :3, 2], axis)
+        out[b, :3, 3] = centres
+        ok[b] = (openings[b] <= gripper.MAX_OPENING_M) & ~_collides(
+            out[b], openings[b], obj, scene, table
+        )
     return Grasps(out[ok], openings[ok], np.clip(conf[target][ok], 0.0, 1.0)).sorted()
 
 

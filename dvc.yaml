@@ -9,6 +9,7 @@ stages:
       - stages/_common.py
       - pipeline/clouds.py
       - pipeline/config.py
+      - pipeline/dataset/schema.py
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py

@@ -38,6 +38,7 @@ render:
   scene_radius_m: 0.3
   scene_voxel_m: 0.01
   save_masks: false
+  yaws_deg: [0.0]         # object yaws rendered (deg from the canonical pose); several give an optimum per yaw (docs/yaw_labels.md)
 scoring:
   quality: grasp          # registered name or package.module:function
   repeats: 2              # detections per view (paper 5)
@@ -72,6 +73,7 @@ samples:
   colour_jitter: 0.25
   distractors: 0
   max_draws: 20
+  label: eq1              # eq1: canonical optimum + Eq. 1 (paper) | yaw: the optimum of the nearest render.yaws_deg bin
 model:
   modalities: points_mask           # points_mask | points | mask
   point_encoders: pointnext_pointnet2   # | pointnext | pointnet2 | pointnet2_mlp | pointnext_mlp

@@ -131,6 +131,20 @@ class RenderConfig(_Section):
     scene_radius_m: float = Field(0.3, gt=0, description="keep scene points this near the object")
     scene_voxel_m: float = Field(0.01, gt=0)
     save_masks: bool = False
+    yaws_deg: list[float] = Field(
+        [0.0],
+        min_length=1,
+        description="object yaws (deg, about world z, from the canonical resting pose) to render "
+        "n_views candidate views at each; [0] = the paper's canonical pose only.  Several give "
+        "an optimum per yaw (optima.json yaw_bins) for samples.label: yaw",
+    )
+
+    @model_validator(mode="after")
+    def _yaws(self) -> RenderConfig:
+        y = self.yaws_deg
+        if len(set(y)) != len(y) or any(not -180.0 <= v <= 180.0 for v in y):
+            raise ValueError(f"render.yaws_deg {y}: give distinct yaws within [-180, 180] degrees")
+        return self
 
 
 class ScoringConfig(_Section):
@@ -182,6 +196,12 @@ class SamplesConfig(_Section):
     colour_jitter: float = Field(0.25, ge=0, le=1, description="object/table/wall RGB offset, max")
     distractors: int = Field(0, ge=0, le=4)
     max_draws: int = Field(20, ge=1, description="redraws per sample before it is an error")
+    label: Literal["eq1", "yaw"] = Field(
+        "eq1",
+        description="the label's optimum: eq1 = the canonical-yaw optimum carried to the sample's "
+        "pose by Eq. 1 (paper); yaw = the optimum of the render.yaws_deg bin nearest the "
+        "sample's yaw, carried by Eq. 1 for the rest (docs/yaw_labels.md)",
+    )
 
     @model_validator(mode="after")
     def _ranges(self) -> SamplesConfig:

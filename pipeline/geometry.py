@@ -139,6 +139,26 @@ def yaw_quat(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
+def yawed(pose: np.ndarray, yaw: float) -> np.ndarray:
+    """(7,) world ``pose`` turned by ``yaw`` rad about world z about its own position (w >= 0;
+    yaw 0 returns it unchanged)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if yaw == 0.0:
+        return pose.copy()
+    q = canonical_quat(quat_mul(yaw_quat(yaw), pose[3:]))
+    return np.concatenate([pose[:3], q / np.linalg.norm(q)])
+
+
+def relative_yaw(q: np.ndarray, q_ref: np.ndarray) -> float:
+    """The turn about world z (rad, in (-pi, pi]) that takes orientation ``q_ref`` nearest to
+    ``q`` (w-x-y-z): exact when ``q = yaw_quat(psi) ⊗ q_ref``, the z-part otherwise."""
+    M = (
+        quat_to_matrix(np.asarray(q, dtype=np.float64))
+        @ quat_to_matrix(np.asarray(q_ref, dtype=np.float64)).T
+    )
+    return float(np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1]))
+
+
 def transform_points(points: np.ndarray, t: np.ndarray, R: np.ndarray) -> np.ndarray:
     """points (N, 3) in frame A -> frame B given the pose (t, R) of A in B."""
     return np.asarray(points) @ np.asarray(R).T + np.asarray(t)

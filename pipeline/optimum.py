@@ -176,7 +176,8 @@ def run_optimum(
     cfg: OptimumConfig,
 ) -> dict[str, dict[str, Any]]:
     """Optimum of every object in ``scores_dir``; writes ``optima_path`` and the figures."""
-    from pipeline.scoring import load_object, object_ids, open_views, read_scores
+    from pipeline.dataset.schema import VIEW_YAW
+    from pipeline.scoring import load_object, object_ids, open_views, read_scores, view_obj_poses
 
     views = open_views(views_dir)
     ids = object_ids(views)
@@ -185,20 +186,42 @@ def run_optimum(
     results: dict[str, dict[str, Any]] = {}
     plot_data = []
     for object_id in ids:
-        data = load_object(views[object_id], f"{views_dir}/{object_id}")
+        where = f"{views_dir}/{object_id}"
+        data = load_object(views[object_id], where)
         agg = read_scores(scores_dir, object_id)["aggregate"]
         if agg.shape != (data["cam_pose"].shape[0],):
             raise MvpError(
                 f"{scores_dir}/{object_id}: {agg.shape[0]} scores for "
                 f"{data['cam_pose'].shape[0]} views; re-run `mvp score`"
             )
-        obj_pose = np.asarray(data["attrs"].get("obj_pose", []), dtype=np.float64)
-        if obj_pose.shape != (7,):
-            raise MvpError(f"{views_dir}/{object_id}: attribute obj_pose must be 7 floats")
-        pos = positions_in_object(data["cam_pose"], obj_pose)
-        rec = find_optimum(pos, agg, data["obj_count"] > 0, cfg)
+        obj_poses = view_obj_poses(data, where)
+        pos = np.empty((len(agg), 3))
+        for pose in np.unique(obj_poses, axis=0):  # one object pose per yaw
+            sel = np.all(obj_poses == pose, axis=1)
+            pos[sel] = positions_in_object(data["cam_pose"][sel], pose)
+        visible = data["obj_count"] > 0
+        yaws = data.get(VIEW_YAW)
+        if yaws is None:
+            rec = find_optimum(pos, agg, visible, cfg)
+            canon = np.ones(len(agg), bool)
+        else:
+            bins = []
+            for y in np.unique(yaws):
+                sel = yaws == y
+                b = find_optimum(pos[sel], agg[sel], visible[sel], cfg)
+                # view indices into the object's full view list
+                idx = np.flatnonzero(sel)
+                if b["best_view"] is not None:
+                    b["best_view"] = int(idx[b["best_view"]])
+                b["cluster_views"] = [int(idx[k]) for k in b["cluster_views"]]
+                bins.append({"yaw_deg": round(float(np.degrees(y)), 9), **b})
+            # the top-level record (Eq. 1's p_cam^obj) is the canonical bin: the yaw stored
+            # first (pipeline.render.yaw_order, the one nearest 0)
+            top = int(np.searchsorted(np.unique(yaws), yaws[0]))
+            rec = {**{k: v for k, v in bins[top].items() if k != "yaw_deg"}, "yaw_bins": bins}
+            canon = yaws == yaws[0]
         results[object_id] = rec
-        plot_data.append((object_id, pos, agg, rec))
+        plot_data.append((object_id, pos[canon], agg[canon], rec))
     write_json(optima_path, results)
     if plots_dir is not None:
         with atomic_dir(plots_dir) as tmp:

@@ -19,6 +19,7 @@ import numpy as np
 
 from pipeline.clouds import CloudSplitter, decode_frame
 from pipeline.config import CameraConfig, ComputeConfig, Params, RenderConfig, SceneConfig
+from pipeline.dataset.schema import VIEW_YAW
 from pipeline.errors import MvpError
 from pipeline.geometry import voxelise
 from pipeline.rng import Stream, item_rng
@@ -338,58 +339,83 @@ def canonical_pose(obj: CatalogObject, scene: SceneConfig, camera: CameraConfig)
     return np.concatenate([[x, y, z], q])
 
 
+def yaw_order(yaws_deg: list[float]) -> list[float]:
+    """``render.yaws_deg`` in storage order: the one nearest the canonical pose first (its views
+    keep the indices, score streams and optimum of a single-yaw render), the rest as given."""
+    first = min(yaws_deg, key=abs)
+    return [first, *(y for y in yaws_deg if y != first)]
+
+
 def render_object(obj: CatalogObject, params: Params) -> dict[str, Any]:
-    """All candidate views of one object: arrays per ``pipeline.dataset.schema`` + attrs."""
-    from pipeline.geometry import quat_to_matrix
+    """All candidate views of one object: arrays per ``pipeline.dataset.schema`` + attrs.
+
+    ``render.n_views`` views at each of ``render.yaws_deg`` (the object turned about world z
+    from its canonical resting pose; the walls stay).  Yaw 0 draws from the object's render
+    stream exactly as a single-yaw render does, every other yaw from its own sub-stream, so
+    adding yaws leaves the canonical views byte-identical.  With more than one yaw the views
+    are stored yaw after yaw (:func:`yaw_order`: the yaw nearest 0 first, so its views keep
+    their indices and scores) with a ``view_yaw`` array (rad)."""
+    from pipeline.geometry import quat_to_matrix, yawed
     from pipeline.sim.layout import Layout
     from pipeline.sim.scene import Placement, build_spec, object_geom_ids
     from pipeline.views import camera_poses, sample_positions
 
     cfg = params.render
-    pose = canonical_pose(obj, params.scene, params.camera)
+    canon = canonical_pose(obj, params.scene, params.camera)
     lay = Layout.from_config(params.scene)
-    rng = item_rng(params.seed, Stream.RENDER, obj.object_id)
-    positions = sample_positions(cfg.n_views, pose[:3], params.views, lay, rng)
-    poses = camera_poses(positions, pose[:3])
-    model = build_spec(params.scene, params.camera, [Placement(obj, pose[:3], pose[3:])]).compile()
     K = Intrinsics.from_config(params.camera)
-    geoms = object_geom_ids(model, 0)
-    n = len(poses)
-    obj_pts = np.zeros((n, cfg.n_points, 3), np.float32)
-    obj_cnt = np.zeros(n, np.int32)
-    scn_pts = np.zeros((n, cfg.scene_points, 3), np.float32)
-    scn_cnt = np.zeros(n, np.int32)
-    masks = np.zeros((n, K.height, K.width), np.uint8) if cfg.save_masks else None
-    vr = ViewRenderer(model, params.camera)
-    # the object centre in each camera frame
-    R = quat_to_matrix(poses[:, 3:])
-    try:
-        for k in range(n):
-            obs = vr.render(poses[k])
-            centre = R[k].T @ (pose[:3] - poses[k, :3])
-            o, sc, m = split_observation(obs, K, geoms, centre, cfg, params.camera.far_m)
-            obj_pts[k], obj_cnt[k] = fixed_rows(o, cfg.n_points, rng)
-            scn_pts[k], scn_cnt[k] = fixed_rows(sc, cfg.scene_points, rng)
-            if masks is not None:
-                masks[k] = m
-    finally:
-        vr.close()
-    arrays = {
-        "cam_pose": poses,
-        "obj_points": obj_pts,
-        "obj_count": obj_cnt,
-        "scene_points": scn_pts,
-        "scene_count": scn_cnt,
-    }
-    if masks is not None:
-        arrays["mask"] = masks
+    parts: list[dict[str, np.ndarray]] = []
+    for yaw_deg in yaw_order(cfg.yaws_deg):
+        yaw = float(np.radians(yaw_deg))
+        pose = yawed(canon, yaw)
+        stream = () if yaw_deg == 0.0 else (f"yaw{yaw_deg:g}",)
+        rng = item_rng(params.seed, Stream.RENDER, obj.object_id, *stream)
+        positions = sample_positions(cfg.n_views, pose[:3], params.views, lay, rng)
+        poses = camera_poses(positions, pose[:3])
+        model = build_spec(
+            params.scene, params.camera, [Placement(obj, pose[:3], pose[3:])]
+        ).compile()
+        geoms = object_geom_ids(model, 0)
+        n = len(poses)
+        obj_pts = np.zeros((n, cfg.n_points, 3), np.float32)
+        obj_cnt = np.zeros(n, np.int32)
+        scn_pts = np.zeros((n, cfg.scene_points, 3), np.float32)
+        scn_cnt = np.zeros(n, np.int32)
+        masks = np.zeros((n, K.height, K.width), np.uint8) if cfg.save_masks else None
+        vr = ViewRenderer(model, params.camera)
+        # the object centre in each camera frame
+        R = quat_to_matrix(poses[:, 3:])
+        try:
+            for k in range(n):
+                obs = vr.render(poses[k])
+                centre = R[k].T @ (pose[:3] - poses[k, :3])
+                o, sc, m = split_observation(obs, K, geoms, centre, cfg, params.camera.far_m)
+                obj_pts[k], obj_cnt[k] = fixed_rows(o, cfg.n_points, rng)
+                scn_pts[k], scn_cnt[k] = fixed_rows(sc, cfg.scene_points, rng)
+                if masks is not None:
+                    masks[k] = m
+        finally:
+            vr.close()
+        part = {
+            "cam_pose": poses,
+            "obj_points": obj_pts,
+            "obj_count": obj_cnt,
+            "scene_points": scn_pts,
+            "scene_count": scn_cnt,
+        }
+        if masks is not None:
+            part["mask"] = masks
+        if len(cfg.yaws_deg) > 1:
+            part[VIEW_YAW] = np.full(n, yaw, np.float64)
+        parts.append(part)
+    arrays = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     attrs = {
         "object_id": obj.object_id,
         "name": obj.name,
         "group": obj.group,
         "mesh": obj.mesh_rel,
         "scale": obj.scale,
-        "obj_pose": [float(v) for v in pose],
+        "obj_pose": [float(v) for v in canon],
         "intrinsics": K.as_dict(),
         "table_z": float(lay.table_z),
         "extent": [float(v) for v in obj.extent],

@@ -23,7 +23,7 @@ import numpy as np
 import zarr
 
 from pipeline.config import ComputeConfig, ScoringConfig
-from pipeline.dataset.schema import VIEW_ARRAYS
+from pipeline.dataset.schema import VIEW_ARRAYS, VIEW_YAW
 from pipeline.errors import MvpError
 from pipeline.io import atomic_dir
 from pipeline.parallel import map_items
@@ -64,20 +64,46 @@ def load_object(group: zarr.Group, where: str) -> dict[str, Any]:
     if not np.all(np.isfinite(data["cam_pose"])):
         raise MvpError(f"{where}/cam_pose: NaN/inf camera poses; re-run `mvp render`")
     data["attrs"] = dict(group.attrs)
+    if VIEW_YAW in group:
+        yaw = np.asarray(group[VIEW_YAW][:], dtype=np.float64)
+        if yaw.shape != (K,) or not np.all(np.isfinite(yaw)):
+            raise MvpError(f"{where}/{VIEW_YAW}: expected {K} finite yaws; re-run `mvp render`")
+        data[VIEW_YAW] = yaw
     return data
+
+
+def view_obj_poses(data: dict[str, Any], where: str) -> np.ndarray:
+    """(K, 7) the object's world pose in each view of :func:`load_object`'s ``data``: the
+    ``obj_pose`` attribute, turned by ``view_yaw`` when the views were rendered at several
+    yaws (``render.yaws_deg``)."""
+    from pipeline.geometry import yawed
+
+    pose = np.asarray(data["attrs"].get("obj_pose", []), dtype=np.float64)
+    if pose.shape != (7,):
+        raise MvpError(f"{where}: attribute obj_pose must be 7 floats; re-run `mvp render`")
+    K = data["cam_pose"].shape[0]
+    yaws = data.get(VIEW_YAW, np.zeros(K))
+    cache: dict[float, np.ndarray] = {}
+    return np.stack([cache.setdefault(float(y), yawed(pose, float(y))) for y in yaws])
 
 
 def view_observation(
     data: dict[str, Any], object_id: str, k: int, mesh_root: Path | None
 ) -> StoredView:
     n, m = int(data["obj_count"][k]), int(data["scene_count"][k])
+    attrs = data["attrs"]
+    if VIEW_YAW in data:  # the object as it stood in this view
+        from pipeline.geometry import yawed
+
+        pose = yawed(np.asarray(attrs["obj_pose"], dtype=np.float64), float(data[VIEW_YAW][k]))
+        attrs = {**attrs, "obj_pose": [float(v) for v in pose]}
     return StoredView(
         object_id=object_id,
         view=k,
         obj_points=data["obj_points"][k, :n].astype(np.float32),
         scene_points=data["scene_points"][k, :m].astype(np.float32),
         cam_pose=data["cam_pose"][k].astype(np.float64),
-        attrs=data["attrs"],
+        attrs=attrs,
         mesh_root=mesh_root,
     )
 

@@ -40,12 +40,10 @@ def read_optima(optima: Path) -> dict:
 def echo_summary(m: dict, p, name: str, outputs: str) -> None:
     for det in p.evaluate.detectors:
         for group, row in m[det].items():
-            extra = ", ".join(
-                f"{k} {row[k]['sr5']:.1f}" for k in ("heuristic", "oracle", "label") if k in row
-            )
+            shown = ("optimized", "heuristic", "oracle", "label", "label_yaw")
+            others = ", ".join(f"{k} {row[k]['sr5']:.1f}" for k in shown if k in row)
             typer.echo(
-                f"{name} [{det}/{group}]: SR-5 initial {row['initial']['sr5']:.1f} -> "
-                f"optimized {row['optimized']['sr5']:.1f} ({extra})"
+                f"{name} [{det}/{group}]: SR-5 initial {row['initial']['sr5']:.1f} -> {others}"
             )
     typer.echo(f"{name}: {m['timing']['mean_trial_s']:.2f} s/trial -> {outputs}")
 

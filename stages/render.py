@@ -20,14 +20,17 @@ def render(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
 ) -> None:
-    """Render depth + segmentation of render.n_views admissible views per object (paper §III-A-1)."""
+    """Render depth + segmentation of render.n_views admissible views per object (paper §III-A-1),
+    at each of render.yaws_deg (the object turned about world z; default the canonical pose)."""
     from pipeline.config import load_params
     from pipeline.render import render_all
 
     p = load_params(params)
     compute = compute_of(p, workers, scheduler)
     ids = render_all(p, out, compute)
-    typer.echo(f"render: {len(ids)} objects x {p.render.n_views} views -> {out}")
+    yaws = p.render.yaws_deg
+    at = "" if yaws == [0.0] else f" at each of {len(yaws)} yaws {yaws} deg"
+    typer.echo(f"render: {len(ids)} objects x {p.render.n_views} views{at} -> {out}")
 
 
 COMMAND = render

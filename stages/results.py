@@ -33,6 +33,13 @@ def results(
         int | None,
         typer.Option(help="override results.cgn_trials (Contact-GraspNet's trials; 0 = off)"),
     ] = None,
+    methods: Annotated[
+        str | None,
+        typer.Option(
+            help="comma-separated relooks to run, 'initial' first (default: all), e.g. "
+            "initial,label,label_yaw to compare label designs on the same trials"
+        ),
+    ] = None,
     params: ParamsOpt = Path("params.yaml"),
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
@@ -51,7 +58,8 @@ def results(
     compute = compute_of(p, workers, scheduler)
     opt = read_optima(optima)
     offset = world_mean_offset(samples)
-    m, res, p = evaluate_results(p, checkpoint, opt, compute, world_offset=offset)
+    chosen = None if methods is None else tuple(m.strip() for m in methods.split(",") if m.strip())
+    m, res, p = evaluate_results(p, checkpoint, opt, compute, world_offset=offset, methods=chosen)
     write_outputs(m, res, p, metrics, report, plots, title="Results")
     echo_summary(m, p, "results", f"{metrics}, {report}, {plots}")
 

@@ -206,6 +206,40 @@ def depth_noise(depth: np.ndarray, mask_any: np.ndarray, rng: np.random.Generato
     return noisy.astype(np.float32)
 
 
+def optimum_at_yaw(rec: dict[str, Any], yaw: float | None) -> np.ndarray | None:
+    """(3,) the optimum (object frame, m) to carry to a pose turned ``yaw`` rad from the
+    canonical one: the top-level Eq. 1 optimum for ``yaw=None``, else that of the usable yaw bin
+    nearest ``yaw`` (``yaw_bins``, from several ``render.yaws_deg``).  None when unusable."""
+    if yaw is None:
+        if rec.get("status") not in ("ok", "fallback"):
+            return None
+        return np.asarray(rec["position"], dtype=np.float64)
+    bins = [b for b in rec.get("yaw_bins", []) if b.get("status") in ("ok", "fallback")]
+    if "yaw_bins" not in rec:
+        raise MvpError(
+            "samples.label: yaw needs per-yaw optima (optima.json yaw_bins): set render.yaws_deg "
+            "to several yaws, e.g. [-30, -15, 0, 15, 30], and rerun `dvc repro`"
+        )
+    if not bins:
+        return None
+    d = [abs((np.radians(b["yaw_deg"]) - yaw + np.pi) % (2 * np.pi) - np.pi) for b in bins]
+    return np.asarray(bins[int(np.argmin(d))]["position"], dtype=np.float64)
+
+
+def label_optimum(
+    rec: dict[str, Any], pose: np.ndarray, rest: np.ndarray, label: str
+) -> np.ndarray | None:
+    """(3,) the optimum (object frame) a label at object ``pose`` is built from:
+    ``samples.label`` eq1 = the canonical optimum (paper Eq. 1); yaw = that of the yaw bin nearest
+    the pose's turn about world z from the canonical resting pose ``rest`` (docs/yaw_labels.md).
+    The one chooser of the samples stage and the evaluation's ``label`` methods."""
+    from pipeline.geometry import relative_yaw
+
+    if label == "eq1":
+        return optimum_at_yaw(rec, None)
+    return optimum_at_yaw(rec, relative_yaw(pose[3:], rest[3:]))
+
+
 def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) -> Draw:
     """The sample at global ``index``: redraws until accepted (at most samples.max_draws)."""
     from pipeline.dataset.preprocess import preprocess_observation, resize_rgb
@@ -224,7 +258,7 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         s_i = int(rng.integers(len(pool.levels)))
         obj = pool.objects[j]
         pose = object_pose(params, pool.rest[j], float(pool.levels[s_i]), obj, rng)
-        p_obj = np.asarray(optima[obj.object_id]["position"], dtype=np.float64)
+        p_obj = label_optimum(optima[obj.object_id], pose, pool.rest[j], cfg.label)
         t_best = best_position(pose[:3], pose[3:], p_obj)  # Eq. 1
         if not admissible(t_best[None], pose[:3], params.views, lay)[0]:
             rejected["optimum_inadmissible"] += 1
@@ -384,6 +418,14 @@ def generate_samples(
             f"samples: no similar object has a usable optimum ({excluded}); fix the score/optimum "
             "stages first"
         )
+    if params.samples.label == "yaw":
+        flat = [k for k in usable if "yaw_bins" not in optima[k]]
+        if flat:
+            raise MvpError(
+                f"samples.label: yaw needs per-yaw optima, but optima.json has no yaw_bins for "
+                f"{len(flat)} objects (e.g. {flat[0]}): set render.yaws_deg to several yaws, e.g. "
+                "[-30, -15, 0, 15, 30], and rerun `dvc repro`, or set samples.label: eq1"
+            )
     splits = split_indices(params)
     with atomic_dir(out) as tmp:
         create_store(tmp, params, usable, Intrinsics.from_config(params.camera).as_dict())

@@ -13,6 +13,10 @@ array               shape / dtype   meaning
                                     voxelised, camera frame; padded like ``obj_points``
 ``scene_count``     (K,) i4
 ``mask``            (K, H, W) u1    object mask, only with ``render.save_masks``
+``view_yaw``        (K,) f8         the object's yaw (rad, about world z) from its canonical
+                                    resting pose in view k; only with several
+                                    ``render.yaws_deg`` (views stored yaw after yaw).  The
+                                    view's object pose is the ``obj_pose`` attribute so turned
 ==================  ==============  ======================================================
 
 Group attributes: ``object_id``, ``name``, ``group`` (``similar``/``novel``), ``mesh`` (path
@@ -40,6 +44,7 @@ Root attributes: ``n_points``, ``mask_size``, ``object_ids`` (list), ``intrinsic
 """
 
 VIEW_ARRAYS = ("cam_pose", "obj_points", "obj_count", "scene_points", "scene_count")
+VIEW_YAW = "view_yaw"  # optional (several render.yaws_deg)
 SAMPLE_ARRAYS = (
     "mask",
     "points",

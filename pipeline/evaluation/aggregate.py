@@ -31,8 +31,10 @@ from pipeline.evaluation.trial import TrialResult
 from pipeline.evaluation.world import GROUPS
 from pipeline.rng import Stream, item_rng
 
-DECISIVE = ("random", "heuristic", "world_mean", "label")  # optimized - each, paired
-SHARES = ("oracle", "label")  # the share of their gain over initial that MVPNet realises
+DECISIVE = ("random", "heuristic", "world_mean", "label", "label_yaw")  # optimized - each, paired
+SHARES = ("oracle", "label", "label_yaw")
+# paired contrasts between two references, a - b: yaw-binned labels against Eq. 1's
+CONTRASTS = (("label_yaw", "label"),)  # the share of their gain over initial that MVPNet realises
 
 
 def method_counts(results: Sequence[TrialResult], method: str, detector: str, top_n: int):
@@ -117,6 +119,17 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
                     ev.bootstrap,
                 )
                 ci[det][group][f"optimized-{m}"] = _diff(boot)
+            for a, b in CONTRASTS:
+                pair = _both(rs, a, b)
+                if a not in methods or b not in methods or not pair:
+                    continue
+                boot = paired_bootstrap(
+                    method_counts(pair, b, det, ev.top_n),
+                    method_counts(pair, a, det, ev.top_n),
+                    stream(f"{a}-{b}"),
+                    ev.bootstrap,
+                )
+                ci[det][group][f"{a}-{b}"] = _diff(boot)
             for ref in SHARES:
                 trio = _both(rs, "initial", "optimized", ref)
                 if ref not in methods or not trio:

@@ -4,7 +4,7 @@ Every method gets a :class:`RelookContext` (the initial view, the object's centr
 from it, streams, the world for rendering candidate views) and returns a :class:`Decision`: the
 camera pose to observe from, or ``None`` when the method cannot be applied to this trial (e.g.
 ``label`` for an object without an Eq. 1 optimum).  Adding a baseline is one function decorated
-with :func:`register_relook`.  No method is given the object's true pose, except ``label``, which carries
+with :func:`register_relook`.  No method is given the object's true pose, except ``label`` (and ``label_yaw``), which carries
 the object's optimum to its pose exactly as the training labels do (its clamping and aiming
 still use the estimate).
 
@@ -245,6 +245,8 @@ class RelookContext:
     score:       (view, index) -> quality, the oracle's scorer
     label_pos:   (3,) the Eq. 1 label position carried to the true object pose, or None (no
                  optimum for this object): only ``label`` reads it
+    label_yaw_pos: (3,) the same from the optimum of the yaw bin nearest the object's yaw
+                 (optima rendered at several ``render.yaws_deg``), or None: only ``label_yaw``
     world_offset:(3,) the training set's mean optimum offset from the object centre, or None
     net:         () -> the loaded MVPNet (lazy)
     """
@@ -258,6 +260,7 @@ class RelookContext:
     score: Callable[[View, int], float]
     net: Callable[[], Any]
     label_pos: np.ndarray | None = None
+    label_yaw_pos: np.ndarray | None = None
     world_offset: np.ndarray | None = None
     cache: dict[str, Any] = field(default_factory=dict)
 
@@ -377,6 +380,15 @@ def _world_mean(ctx: RelookContext) -> Decision:
     if ctx.world_offset is None:
         return Decision(None)
     return _clamped_aimed(ctx, ctx.centre + ctx.world_offset, "world_mean")
+
+
+@register_relook("label_yaw")
+def _label_yaw(ctx: RelookContext) -> Decision:
+    """``label`` from the optimum rendered nearest the object's yaw (``samples.label: yaw``'s
+    labels; docs/yaw_labels.md), clamped and aimed the same way.  Absent without yaw bins."""
+    if ctx.label_yaw_pos is None:
+        return Decision(None)
+    return _clamped_aimed(ctx, ctx.label_yaw_pos, "label_yaw")
 
 
 METHODS = tuple(RELOOKS)

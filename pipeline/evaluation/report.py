@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.config import Params
-from pipeline.evaluation.aggregate import DECISIVE, SHARES
+from pipeline.evaluation.aggregate import CONTRASTS, DECISIVE, SHARES
 from pipeline.evaluation.declutter import DECLUTTER_OBJECTS
 from pipeline.evaluation.relook import CLAMP_REASONS, METHODS
 from pipeline.evaluation.trial import TrialResult
@@ -30,6 +30,7 @@ LABELS = {
     "heuristic": "Heuristic (frontal, high)",
     "oracle": "Oracle (quality search)",
     "label": "Label view (Eq. 1 optimum at the true pose)",
+    "label_yaw": "Label view, yaw bins (optimum rendered nearest the true yaw)",
     "world_mean": "World mean (training set's mean optimum offset)",
 }
 FIGURE_METHODS = ("initial", "optimized", "label", "heuristic")
@@ -189,6 +190,24 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
                         f"| {det} | {g} | optimized − {m} | {_ci(d['sr5'])} | "
                         f"{half_width(d['sr5']):.1f} | {_ci(d['sr1'])} |"
                     )
+    rows = [
+        f"| {det} | {g} | {a} − {b} | {_ci(d['sr5'])} | {half_width(d['sr5']):.1f} | "
+        f"{_ci(d['sr1'])} |"
+        for det in ev.detectors
+        for g in groups
+        for a, b in CONTRASTS
+        if (d := metrics["ci"][det].get(g, {}).get(f"{a}-{b}")) is not None
+    ]
+    if rows:
+        lines += [
+            "",
+            "Label designs, paired on the same trials (`label_yaw`: the optimum rendered nearest "
+            "the object's yaw; `label`: Eq. 1's canonical optimum; docs/yaw_labels.md):",
+            "",
+            "| Detector | Group | Comparison | ΔSR-5 [CI] | ± | ΔSR-1 [CI] |",
+            "|---|---|---|---|---|---|",
+            *rows,
+        ]
     lines += [
         "",
         "Share of a reference's SR-5 gain over initial that MVPNet realises "
@@ -426,7 +445,8 @@ def write_figures(
             ax.set_xlabel(f"{na} (m, object frame)")
             ax.set_ylabel(f"{nb} (m, object frame)")
             ax.set_aspect("equal", adjustable="datalim")
-    axes[0].legend(fontsize=7)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=7)
     fig.suptitle("MVPNet's raw predicted camera positions vs the Eq. 1 labels", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / FIGURES[1], dpi=100)

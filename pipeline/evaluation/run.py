@@ -207,12 +207,14 @@ def evaluate_results(
     compute: ComputeConfig,
     repo_root: Path | str = ".",
     world_offset: tuple[float, float, float] | None = None,
+    methods: tuple[str, ...] | None = None,
 ) -> tuple[dict, list, Params]:
     """``mvp results``: every trial with ``evaluate.detectors``, then (``results.cgn_trials``)
     Contact-GraspNet on the first trials' scenes and the ``results.cgn_methods`` views only, on
-    the same poses.  Returns (metrics, trial results, the params the report reads)."""
+    the same poses.  ``methods`` (``initial`` first) narrows both passes to those relooks.
+    Returns (metrics, trial results, the params the report reads)."""
     metrics, results = evaluate(
-        params, checkpoint, optima, compute, repo_root, world_offset, results_mode=True
+        params, checkpoint, optima, compute, repo_root, world_offset, True, methods
     )
     r, ev = params.results, params.evaluate
     if r.cgn_trials == 0 or CGN in ev.detectors:
@@ -229,8 +231,9 @@ def evaluate_results(
         }
     )
     t = time.perf_counter()
+    cgn_methods = tuple(m for m in r.cgn_methods if methods is None or m in methods)
     m2, extra = evaluate(
-        p2, checkpoint, optima, compute, repo_root, world_offset, True, tuple(r.cgn_methods)
+        p2, checkpoint, optima, compute, repo_root, world_offset, True, cgn_methods
     )
     merge_detector(results, extra, CGN)
     p_all = params.model_copy(
@@ -242,7 +245,7 @@ def evaluate_results(
         CGN: {
             "wall_s": time.perf_counter() - t,
             "trials": m2["timing"]["trials"],
-            "methods": list(r.cgn_methods),
+            "methods": list(cgn_methods),
             **{k: v for k, v in m2["timing"].items() if k.startswith("mean_")},
         },
     }

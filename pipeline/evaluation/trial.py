@@ -89,12 +89,22 @@ class TrialResult:
     label_obj: np.ndarray | None = None
 
 
-def label_optimum(job: Job, object_id: str) -> np.ndarray | None:
-    """(3,) the object's Eq. 1 optimum in its own frame (``data/optima.json``), or None."""
+def label_optimum(
+    job: Job, object_id: str, pose: np.ndarray | None = None, rest: np.ndarray | None = None
+) -> np.ndarray | None:
+    """(3,) the object's optimum in its own frame (``data/optima.json``), or None: the Eq. 1
+    (canonical) one, or with ``pose`` and ``rest`` that of the yaw bin nearest the pose's yaw
+    from ``rest`` (None when the optima have no yaw bins)."""
+    from pipeline.dataset.samples import label_optimum as choose
+
     opt = job.optima.get(object_id)
     if opt is None or opt.get("status") not in ("ok", "fallback"):
         return None
-    return np.asarray(opt["position"], dtype=np.float64)
+    if pose is None:
+        return choose(opt, np.zeros(7), np.zeros(7), "eq1")
+    if "yaw_bins" not in opt:
+        return None
+    return choose(opt, pose, rest, "yaw")
 
 
 def run_trial(
@@ -177,6 +187,7 @@ def run_trial(
         # method but `label` is given the true pose (it sets up the scene and scores the outcome)
         seen_c = R.estimated_centre(v0, params)
         p_obj = label_optimum(job, obj.object_id)
+        p_yaw = label_optimum(job, obj.object_id, obj_pose0, job.rest(j))
         R0 = quat_to_matrix(obj_pose0[3:])
         ctx = R.RelookContext(
             params=params,
@@ -188,6 +199,7 @@ def run_trial(
             score=lambda view, i: score(view, i, "oracle", i),
             net=lambda: _loaded_model(job.checkpoint, params),  # once per process
             label_pos=None if p_obj is None else best_position(centre, obj_pose0[3:], p_obj),
+            label_yaw_pos=None if p_yaw is None else best_position(centre, obj_pose0[3:], p_yaw),
             world_offset=None if job.world_offset is None else np.asarray(job.world_offset),
         )
         for name in methods:

@@ -8,6 +8,7 @@ Shape (``metrics/evaluate.json`` and ``metrics/results.json``)::
          "optimized-<m>": {sr1: ..., sr5: ...},               # m in DECISIVE (paired)
          "share_<ref>": {share, low, high, trials} | None}}}, # ref in SHARES (% of its gain)
      "coverage": {group: {method: trials}}, "per_object": {det: {group: {object: {method: sr5}}}},
+     "per_trial": {det: {group: {"trial": [t], "object": [id], "c1"/"c5": {method: [n | None]}}}},
      "correlation", "reasons", "clamps", "label_error_m", "declutter", "timing"}
 
 A method absent from a trial (``label`` without an optimum, ``world_mean`` without a training
@@ -32,9 +33,9 @@ from pipeline.evaluation.world import GROUPS
 from pipeline.rng import Stream, item_rng
 
 DECISIVE = ("random", "heuristic", "world_mean", "label", "label_yaw")  # optimized - each, paired
-SHARES = ("oracle", "label", "label_yaw")
+SHARES = ("oracle", "label", "label_yaw")  # the share of their gain over initial MVPNet realises
 # paired contrasts between two references, a - b: yaw-binned labels against Eq. 1's
-CONTRASTS = (("label_yaw", "label"),)  # the share of their gain over initial that MVPNet realises
+CONTRASTS = (("label_yaw", "label"),)
 
 
 def method_counts(results: Sequence[TrialResult], method: str, detector: str, top_n: int):
@@ -71,9 +72,10 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
     corr: dict[str, Any] = {}
     reasons: dict[str, Any] = {}
     per_object: dict[str, Any] = {}
+    per_trial: dict[str, Any] = {}
     coverage: dict[str, Any] = {}
     for det in ev.detectors:
-        out[det], ci[det], reasons[det], per_object[det] = {}, {}, {}, {}
+        out[det], ci[det], reasons[det], per_object[det], per_trial[det] = {}, {}, {}, {}, {}
         det_results = [x for x in (ran(r, det) for r in results) if x is not None]
         for group in GROUPS:
             rs = [r for r in det_results if r.group == group]
@@ -161,6 +163,24 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
                 o: {m: 100.0 * float(np.mean(x)) for m, x in sorted(d.items())}
                 for o, d in sorted(objs.items())
             }
+            # every trial's counts, so two runs on the same trials can be paired afterwards
+            # (scripts/compare_runs.py): None where the method did not run
+            per_trial[det][group] = {
+                "trial": [r.trial for r in rs],
+                "object": [r.object_id for r in rs],
+                **{
+                    key: {
+                        m: [
+                            None
+                            if m not in r.views
+                            else int(fn(r.views[m].outcomes[det][: ev.top_n]))
+                            for r in rs
+                        ]
+                        for m in methods
+                    }
+                    for key, fn in (("c1", lambda o: bool(o) and o[0]), ("c5", sum))
+                },
+            }
         views = [v for r in det_results for v in (*r.views.values(), *r.extra)]
         q = np.array([v.quality for v in views], dtype=np.float64)
         s = np.array([sum(v.outcomes[det]) / ev.top_n for v in views])
@@ -177,6 +197,7 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
     out["ci"] = ci
     out["coverage"] = coverage
     out["per_object"] = per_object
+    out["per_trial"] = per_trial
     out["correlation"] = corr
     out["reasons"] = reasons
     out["clamps"] = {

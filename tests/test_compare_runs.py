@@ -1,0 +1,62 @@
+"""Pairing two runs afterwards: per-trial counts in the metrics and scripts/compare_runs.py."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import evaluation as ev
+from pipeline.errors import MvpError
+from pipeline.evaluation.aggregate import finite
+from tests.test_evaluation import setup  # noqa: F401 (fixture)
+from tests.test_evaluation_results import _trial
+
+SPEC = importlib.util.spec_from_file_location(
+    "compare_runs", Path(__file__).resolve().parents[1] / "scripts" / "compare_runs.py"
+)
+compare_runs = importlib.util.module_from_spec(SPEC)
+SPEC.loader.exec_module(compare_runs)
+
+
+def _runs(p, shift: int):
+    """Two runs on the same 300 trials: B's optimized gains ``shift`` grasps on odd trials."""
+    rng = np.random.default_rng(11)
+    a, b = [], []
+    for t in range(300):
+        base = int(rng.integers(0, 4))
+        opt = min(5, base + int(rng.integers(0, 2)))
+        a.append(_trial("similar", t, {"initial": base, "optimized": opt}, obj=f"o{t % 3}"))
+        up = min(5, opt + shift * (t % 2))
+        b.append(_trial("similar", t, {"initial": base, "optimized": up}, obj=f"o{t % 3}"))
+    return ev.aggregate(a, [], p), ev.aggregate(b, [], p), a, b
+
+
+def test_per_trial_counts_pair_two_runs(setup):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    ma, mb, a, b = _runs(p, 1)
+    pt = ma["per_trial"]["antipodal"]["similar"]
+    assert pt["trial"] == list(range(300)) and pt["object"][:3] == ["o0", "o1", "o2"]
+    assert pt["c5"]["optimized"] == [sum(r.views["optimized"].outcomes["antipodal"]) for r in a]
+    # through JSON, as the script reads them
+    ma, mb = json.loads(json.dumps(finite(ma))), json.loads(json.dumps(finite(mb)))
+    d, n = compare_runs.paired(ma, mb, "antipodal", "similar", "optimized", "optimized", 5, 2000)
+    c5 = [np.array([sum(r.views["optimized"].outcomes["antipodal"]) for r in rs]) for rs in (a, b)]
+    want = 100 * float(np.mean(c5[1] - c5[0])) / 5
+    assert n == 300 and d["sr5"].diff == pytest.approx(want)
+    assert 0 < d["sr5"].low <= want <= d["sr5"].high
+    d0, _ = compare_runs.paired(ma, ma, "antipodal", "similar", "optimized", "optimized", 5, 500)
+    assert (d0["sr5"].diff, d0["sr5"].low, d0["sr5"].high) == (0.0, 0.0, 0.0)
+
+
+def test_runs_on_other_trials_are_refused(setup):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    ma, mb, _, _ = _runs(p, 0)
+    mb["per_trial"]["antipodal"]["similar"]["c5"]["initial"][7] += 1  # another scene
+    with pytest.raises(MvpError, match="not the same trials"):
+        compare_runs.paired(ma, mb, "antipodal", "similar", "optimized", "optimized", 5, 100)
+    with pytest.raises(MvpError, match="not in run"):
+        compare_runs.paired(ma, ma, "antipodal", "similar", "optimized", "label", 5, 100)

@@ -44,11 +44,7 @@ def stage_inputs(tmp_path, params_path):
     p = load_params(params_path)
     ck = make_checkpoint(tmp_path / "mvpnet.pt", p)
     optima = tmp_path / "optima.json"
-    optima.write_text(
-        json.dumps(
-            {o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in ev.eval_catalog(p)}
-        )
-    )
+    optima.write_text(json.dumps({o.object_id: optimum_record() for o in ev.eval_catalog(p)}))
     samples = write_synthetic_samples(tmp_path / "samples.zarr", 4, 1)
     return p, ck, optima, samples
 
@@ -97,14 +93,27 @@ def constant_quality(view, rng, cfg):
 
 
 LABEL_P_OBJ = [0.0, -0.42, 0.18]  # an admissible optimum in the object frame (toy catalog)
+
+
+def optimum_record() -> dict:
+    """An object's optima.json record: the Eq. 1 optimum and three yaw bins (``label_yaw``),
+    the outer ones elsewhere so that label_yaw looks from its own pose on some trials."""
+    bins = [(-30.0, [-0.05, -0.42, 0.18]), (0.0, LABEL_P_OBJ), (30.0, [0.05, -0.42, 0.18])]
+    return {
+        "status": "ok",
+        "position": LABEL_P_OBJ,
+        "yaw_bins": [{"yaw_deg": y, "status": "ok", "position": q} for y, q in bins],
+    }
+
+
 WORLD_OFFSET = (0.05, -0.40, 0.20)
 
 
 def full_job(p, ck):
-    """A job where every method applies: an Eq. 1 optimum for every object and a training
-    offset (``label`` and ``world_mean`` otherwise stay absent)."""
+    """A job where every method applies: an Eq. 1 optimum with yaw bins for every object and a
+    training offset (``label``, ``label_yaw`` and ``world_mean`` otherwise stay absent)."""
     cat = ev.eval_catalog(p)
-    optima = {o.object_id: {"status": "ok", "position": LABEL_P_OBJ} for o in cat}
+    optima = {o.object_id: optimum_record() for o in cat}
     return ev.prepare_job(p, ck, optima, world_offset=WORLD_OFFSET)
 
 

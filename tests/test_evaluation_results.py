@@ -308,8 +308,7 @@ def test_results_command_on_the_tiny_profile(tmp_path, params_file):
     assert m["timing"]["results_mode"] is True and m["timing"].get("mean_quality_views", 0) >= 0
     for det in ("antipodal", "tsdf"):
         for g in ("similar", "novel"):
-            # label_yaw is absent: these optima have no yaw bins (tests/test_yaw_labels.py)
-            assert set(m[det][g]) == set(ev.METHODS) - {"label_yaw"}
+            assert set(m[det][g]) == set(ev.METHODS)
             ci = m["ci"][det][g]
             for k in ("optimized", "optimized-random", "optimized-heuristic", "optimized-label"):
                 assert ci[k]["sr5"]["low"] <= ci[k]["sr5"]["diff"] <= ci[k]["sr5"]["high"]

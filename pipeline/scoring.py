@@ -83,8 +83,10 @@ def view_obj_poses(data: dict[str, Any], where: str) -> np.ndarray:
         raise MvpError(f"{where}: attribute obj_pose must be 7 floats; re-run `mvp render`")
     K = data["cam_pose"].shape[0]
     yaws = data.get(VIEW_YAW, np.zeros(K))
-    cache: dict[float, np.ndarray] = {}
-    return np.stack([cache.setdefault(float(y), yawed(pose, float(y))) for y in yaws])
+    out = np.empty((K, 7))
+    for y in np.unique(yaws):  # one pose per rendered yaw
+        out[yaws == y] = yawed(pose, float(y))
+    return out
 
 
 def view_observation(

@@ -227,7 +227,7 @@ def optimum_at_yaw(rec: dict[str, Any], yaw: float | None) -> np.ndarray | None:
 
 
 def label_optimum(
-    rec: dict[str, Any], pose: np.ndarray, rest: np.ndarray, label: str
+    rec: dict[str, Any], pose: np.ndarray | None, rest: np.ndarray | None, label: str
 ) -> np.ndarray | None:
     """(3,) the optimum (object frame) a label at object ``pose`` is built from:
     ``samples.label`` eq1 = the canonical optimum (paper Eq. 1); yaw = that of the yaw bin nearest
@@ -235,8 +235,10 @@ def label_optimum(
     The one chooser of the samples stage and the evaluation's ``label`` methods."""
     from pipeline.geometry import relative_yaw
 
-    if label == "eq1":
+    if label == "eq1":  # pose and rest are not needed
         return optimum_at_yaw(rec, None)
+    if pose is None or rest is None:
+        raise MvpError("samples.label: yaw needs the object's pose and its canonical rest pose")
     return optimum_at_yaw(rec, relative_yaw(pose[3:], rest[3:]))
 
 

@@ -101,7 +101,7 @@ def label_optimum(
     if opt is None or opt.get("status") not in ("ok", "fallback"):
         return None
     if pose is None:
-        return choose(opt, np.zeros(7), np.zeros(7), "eq1")
+        return choose(opt, None, None, "eq1")
     if "yaw_bins" not in opt:
         return None
     return choose(opt, pose, rest, "yaw")

@@ -129,6 +129,33 @@ def find_optimum(
     return rec
 
 
+def bin_optimum(
+    cam_pose: np.ndarray,
+    obj_poses: np.ndarray,
+    scores: np.ndarray,
+    visible: np.ndarray,
+    idx: np.ndarray,
+    yaw_deg: float,
+    cfg: OptimumConfig,
+) -> dict[str, Any]:
+    """One yaw bin's record: :func:`find_optimum` over the views ``idx`` (one object pose), its
+    view indices mapped back to the object's full view list, and the bin's ``yaw_deg``.
+
+    cam_pose, obj_poses: (K, 7) world poses per view; scores, visible: (K,)."""
+    pose = obj_poses[idx[0]]
+    b = find_optimum(positions_in_object(cam_pose[idx], pose), scores[idx], visible[idx], cfg)
+    if b["best_view"] is not None:
+        b["best_view"] = int(idx[b["best_view"]])
+    b["cluster_views"] = [int(idx[k]) for k in b["cluster_views"]]
+    return {"yaw_deg": yaw_deg, **b}
+
+
+def with_yaw_bins(bins: list[dict[str, Any]], top: int) -> dict[str, Any]:
+    """An object's optima.json record: bin ``top``'s fields at the top level, every bin under
+    ``yaw_bins``."""
+    return {**{k: v for k, v in bins[top].items() if k != "yaw_deg"}, "yaw_bins": bins}
+
+
 def plot_object(
     path: Path, object_id: str, positions: np.ndarray, scores: np.ndarray, rec: dict[str, Any]
 ) -> None:
@@ -195,33 +222,30 @@ def run_optimum(
                 f"{data['cam_pose'].shape[0]} views; re-run `mvp score`"
             )
         obj_poses = view_obj_poses(data, where)
-        pos = np.empty((len(agg), 3))
-        for pose in np.unique(obj_poses, axis=0):  # one object pose per yaw
-            sel = np.all(obj_poses == pose, axis=1)
-            pos[sel] = positions_in_object(data["cam_pose"][sel], pose)
         visible = data["obj_count"] > 0
         yaws = data.get(VIEW_YAW)
+        canon = np.ones(len(agg), bool) if yaws is None else yaws == yaws[0]
+        pos = positions_in_object(data["cam_pose"][canon], obj_poses[canon][0])
         if yaws is None:
             rec = find_optimum(pos, agg, visible, cfg)
-            canon = np.ones(len(agg), bool)
         else:
-            bins = []
-            for y in np.unique(yaws):
-                sel = yaws == y
-                b = find_optimum(pos[sel], agg[sel], visible[sel], cfg)
-                # view indices into the object's full view list
-                idx = np.flatnonzero(sel)
-                if b["best_view"] is not None:
-                    b["best_view"] = int(idx[b["best_view"]])
-                b["cluster_views"] = [int(idx[k]) for k in b["cluster_views"]]
-                bins.append({"yaw_deg": round(float(np.degrees(y)), 9), **b})
+            bins = [
+                bin_optimum(
+                    data["cam_pose"],
+                    obj_poses,
+                    agg,
+                    visible,
+                    np.flatnonzero(yaws == y),
+                    round(float(np.degrees(y)), 9),
+                    cfg,
+                )
+                for y in np.unique(yaws)
+            ]
             # the top-level record (Eq. 1's p_cam^obj) is the canonical bin: the yaw stored
             # first (pipeline.render.yaw_order, the one nearest 0)
-            top = int(np.searchsorted(np.unique(yaws), yaws[0]))
-            rec = {**{k: v for k, v in bins[top].items() if k != "yaw_deg"}, "yaw_bins": bins}
-            canon = yaws == yaws[0]
+            rec = with_yaw_bins(bins, int(np.searchsorted(np.unique(yaws), yaws[0])))
         results[object_id] = rec
-        plot_data.append((object_id, pos[canon], agg[canon], rec))
+        plot_data.append((object_id, pos, agg[canon], rec))
     write_json(optima_path, results)
     if plots_dir is not None:
         with atomic_dir(plots_dir) as tmp:

@@ -23,7 +23,7 @@ from pipeline.config import load_params  # noqa: E402
 from pipeline.dataset.schema import VIEW_YAW  # noqa: E402
 from pipeline.errors import MvpError  # noqa: E402
 from pipeline.io import write_json  # noqa: E402
-from pipeline.optimum import find_optimum, positions_in_object  # noqa: E402
+from pipeline.optimum import bin_optimum, with_yaw_bins  # noqa: E402
 from pipeline.scoring import (  # noqa: E402
     load_object,
     object_ids,
@@ -48,15 +48,9 @@ def variant(views_dir: Path, scores_dir: Path, params: Path, yaws: list[float], 
             idx = np.flatnonzero(np.isclose(data[VIEW_YAW], np.radians(y)))
             if len(idx) == 0:
                 raise MvpError(f"--yaws: {y} deg was not rendered in {views_dir}")
-            idx = idx[:n]
-            pos = positions_in_object(data["cam_pose"][idx], poses[idx[0]])
-            b = find_optimum(pos, agg[idx], data["obj_count"][idx] > 0, cfg)
-            if b["best_view"] is not None:
-                b["best_view"] = int(idx[b["best_view"]])
-            b["cluster_views"] = [int(idx[k]) for k in b["cluster_views"]]
-            bins.append({"yaw_deg": float(y), **b})
-        top = min(range(len(bins)), key=lambda i: abs(bins[i]["yaw_deg"]))
-        out[oid] = {**{k: v for k, v in bins[top].items() if k != "yaw_deg"}, "yaw_bins": bins}
+            visible = data["obj_count"] > 0
+            bins.append(bin_optimum(data["cam_pose"], poses, agg, visible, idx[:n], y, cfg))
+        out[oid] = with_yaw_bins(bins, min(range(len(bins)), key=lambda i: abs(bins[i]["yaw_deg"])))
     return out
 
 

@@ -7,7 +7,7 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export MUJOCO_GL := egl
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup setup-cgn repro paper ablations results test test-fast lint bench lock upgrade-check
+.PHONY: setup setup-cgn repro paper ablations ablations-evaluate results test test-fast lint bench lock upgrade-check
 
 LOCK := requirements.lock
 
@@ -30,12 +30,22 @@ repro: $(STAMP)
 paper: $(STAMP)  ## the paper's profile (1500 views, 17k samples, 100 epochs, 1280x720)
 	python scripts/profile_args.py profiles/paper.yaml | xargs -d '\n' dvc exp run
 
-# the README's ablation table: the antipodal detector only, no decluttering, a 4-view oracle (the
-# table reads only the initial and MVPNet views, whose trials are the same either way)
-ABLATION_ARGS ?= --set 'evaluate.detectors=[antipodal]' --set evaluate.declutter_rounds=0 --set evaluate.oracle_views=4
+# the paper's ablations (Tables II-VII) on the `make results` protocol: each variant trained on the
+# workspace's samples and run on the same results.trials paired trials per group (initial and
+# MVPNet views, both detectors; ~75 min on 2 cores); the full model is `dvc repro train`'s.
+# ABLATION_ARGS: e.g. --only mask_only, or --set train.epochs=4 for every variant
+ABLATION_ARGS ?=
 
-ablations: $(STAMP)  ## the paper's ablations (Tables II-VII) as dvc experiments -> reports/ablations.md
-	python scripts/ablations.py $(ABLATION_ARGS)
+ablations: $(STAMP)  ## the paper's ablations (Tables II-VII) at power -> reports/ablations_results.md
+	dvc repro train
+	python scripts/ablations.py --protocol results --full-checkpoint models/mvpnet.pt $(ABLATION_ARGS)
+
+# the earlier protocol: one dvc experiment per variant, the evaluate stage's 80 + 80 trials
+# (antipodal only, no decluttering, a 4-view oracle) -> reports/ablations.md
+ABLATION_EVALUATE_ARGS ?= --set 'evaluate.detectors=[antipodal]' --set evaluate.declutter_rounds=0 --set evaluate.oracle_views=4
+
+ablations-evaluate: $(STAMP)  ## the ablations as dvc experiments on the evaluate stage's trials
+	python scripts/ablations.py --protocol evaluate $(ABLATION_EVALUATE_ARGS)
 
 # the evaluation at power (not a DVC stage): results.* paired trials per group on the cached model,
 # optima and samples of the last `dvc repro` -> metrics/results.json, reports/results.md,

@@ -224,3 +224,43 @@ def declutter_counts(attempts: Sequence[tuple[str, bool]], n_objects: int) -> De
     if removed > n_objects:
         raise MvpError(f"{removed} objects removed but only n_objects={n_objects} in the pile")
     return DeclutterResult(len(attempts), successes, n_objects, removed)
+
+
+def paired_runs(
+    a: dict, b: dict, det: str, group: str, ma: str, mb: str, top_n: int = TOP_N, boot: int = 4000
+) -> tuple[dict[str, PairedDiff], int]:
+    """Pair two runs' metrics (``mvp results`` / ``mvp evaluate``) trial by trial: B.mb − A.ma.
+
+    Trials are matched by (group, trial) in each run's ``per_trial`` counts; the runs must agree
+    on the object and the ``initial`` outcomes of every shared trial (same params and seed), else
+    MvpError.  Trials where a method did not apply in either run are skipped.  Returns
+    {"sr1"/"sr5": PairedDiff} and the number of trials paired.
+    """
+    try:
+        ta, tb = a["per_trial"][det][group], b["per_trial"][det][group]
+    except KeyError:
+        raise MvpError(f"{det}/{group}: a run has no per_trial counts; rerun it") from None
+    ia = {t: i for i, t in enumerate(ta["trial"])}
+    if ma not in ta["c5"] or mb not in tb["c5"]:
+        raise MvpError(f"{det}/{group}: method {ma!r} not in run A or {mb!r} not in run B")
+    rows = []
+    for j, t in enumerate(tb["trial"]):
+        i = ia.get(t)
+        if i is None:
+            continue
+        if ta["object"][i] != tb["object"][j] or any(
+            ta[k]["initial"][i] != tb[k]["initial"][j] for k in ("c1", "c5")
+        ):
+            raise MvpError(
+                f"{det}/{group} trial {t}: the runs differ in the object or the initial view's "
+                "outcomes; they are not the same trials (same params and seed?)"
+            )
+        if ta["c5"][ma][i] is None or tb["c5"][mb][j] is None:
+            continue  # the method did not apply to this trial in one of the runs
+        rows.append((ta["c1"][ma][i], ta["c5"][ma][i], tb["c1"][mb][j], tb["c5"][mb][j]))
+    if not rows:
+        raise MvpError(f"{det}/{group}: no trial ran {ma} in A and {mb} in B")
+    r = np.array(rows, dtype=np.int64)
+    ca, cb = TrialCounts(r[:, 0], r[:, 1], top_n), TrialCounts(r[:, 2], r[:, 3], top_n)
+    rng = np.random.default_rng([0, len(r)])
+    return paired_bootstrap(ca, cb, rng, boot), len(r)

@@ -12,7 +12,21 @@ GraspNet pairs become one table per axis for our detector, ``--detector``, antip
 The full model is one variant shared by all three tables.  Cells are SR-1 / SR-5 (percent) of the
 ``optimized`` view (MVPNet's relook); the initial view's rates are given below each table.
 
-Modes:
+Protocols (``--protocol``):
+
+* ``results`` (``make ablations``): the ``make results`` protocol at power.  Each variant is
+  trained (``mvp train``, the workspace's samples) into ``models/ablations/<variant>/`` and run with
+  ``mvp results --methods initial,optimized`` (``results.trials`` paired trials per group, every
+  ``evaluate.detectors``, no Contact-GraspNet pass), metrics in ``metrics/ablations/<variant>.json``.
+  Every variant sees the very same trials (same params and seed), so each row carries its paired
+  ΔSR-5 against the full model and against the initial view (``pipeline.metrics.paired_runs``) ->
+  ``reports/ablations_results.md``.  A variant whose params file, checkpoint and metrics are
+  already there is not rerun (an interrupted run resumes); ``--full-checkpoint`` uses a model
+  already trained with the full settings (``make ablations``: the ``dvc repro train`` one).
+* ``evaluate`` (the earlier protocol): one DVC experiment per variant, the ``evaluate`` stage's
+  80 + 80 trials, modes below.
+
+Modes of ``--protocol evaluate``:
 
 * default: ``dvc exp run -S ...`` per variant, one after another, in the workspace (robust; the
   full model runs last, so the workspace ends on the baseline), each variant's
@@ -22,7 +36,7 @@ Modes:
 * ``--report-only``: rewrite the report from ``reports/ablations.json``;
 * ``--dry-run``: print the commands.
 
-Run from the repo root: ``python scripts/ablations.py`` (``make ablations``).  Extra params for every
+Run from the repo root: ``python scripts/ablations.py [--protocol results]`` (``make ablations``).  Extra params for every
 variant with ``--set train.epochs=4`` (repeatable).
 """
 
@@ -37,6 +51,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+import yaml
+
+from pipeline.errors import MvpError
+from pipeline.metrics import PairedDiff, paired_runs
 from pipeline.model.registry import DEFAULT_POINT_ENCODERS, POINT_ENCODER_SETS
 
 BASE = {
@@ -285,8 +303,202 @@ def run_queue(
     return results, notes
 
 
+# --- the make-results protocol ---------------------------------------------------------------
+
+RESULTS_WORK = Path("models/ablations")  # per variant: params.yaml, mvpnet.pt, train.json, plots
+RESULTS_METRICS = Path("metrics/ablations")  # per variant: its `mvp results` metrics
+RESULTS_METHODS = "initial,optimized"
+
+
+def variant_params(base: dict, settings: dict[str, str], extra: list[str]) -> dict:
+    """``base`` (a parsed params.yaml) with the variant's ``model.*`` settings and ``extra``
+    ``key=value`` overrides (values parsed as YAML) applied; ``base`` is not modified."""
+    out = json.loads(json.dumps(base))
+    for kv in [f"{k}={v}" for k, v in settings.items()] + list(extra):
+        key, sep, value = kv.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"ablations: --set {kv!r}: expected KEY=VALUE, e.g. train.epochs=4")
+        *path, leaf = key.removeprefix("++").split(".")
+        node = out
+        for part in path:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise SystemExit(f"ablations: --set {kv!r}: {part!r} is not a params section")
+        node[leaf] = yaml.safe_load(value)
+    return out
+
+
+def _same_file(path: Path, text: str) -> bool:
+    return path.is_file() and path.read_text() == text
+
+
+def run_results(
+    extra: list[str],
+    dry: bool,
+    only: list[str] | None = None,
+    params: Path = Path("params.yaml"),
+    full_checkpoint: Path | None = None,
+    samples: Path = Path("data/samples.zarr"),
+    optima: Path = Path("data/optima.json"),
+) -> tuple[dict[str, dict | None], dict[str, str], dict[str, dict | None]]:
+    """Train and evaluate each variant on the ``make results`` protocol, one after another.
+
+    Returns (variant -> its results metrics or None, variant -> failure note, variant -> its
+    train metrics or None).
+    """
+    base = yaml.safe_load(params.read_text()) or {}
+    results: dict[str, dict | None] = {}
+    notes: dict[str, str] = {}
+    train: dict[str, dict | None] = {}
+    if not dry:
+        RESULTS_METRICS.mkdir(parents=True, exist_ok=True)
+    for vid, settings in variants(only).items():
+        t0 = time.perf_counter()
+        work = RESULTS_WORK / vid
+        if not dry:
+            work.mkdir(parents=True, exist_ok=True)
+        text = yaml.safe_dump(variant_params(base, settings, extra), sort_keys=True)
+        vparams, metrics = work / "params.yaml", RESULTS_METRICS / f"{vid}.json"
+        fresh = not _same_file(vparams, text)
+        if fresh and not dry:  # other settings than the files there were made with: redo both
+            for stale in (work / "mvpnet.pt", work / "train.json", metrics):
+                stale.unlink(missing_ok=True)
+            vparams.write_text(text)
+        ckpt = work / "mvpnet.pt"
+        if vid == "full" and full_checkpoint is not None:
+            ckpt = full_checkpoint
+            train_json = Path("metrics/train.json")
+        else:
+            train_json = work / "train.json"
+            if not (ckpt.is_file() and train_json.is_file()):
+                res = _run(
+                    [
+                        "mvp", "train", "--samples", str(samples), "--model-out", str(ckpt),
+                        "--metrics", str(train_json), "--live-dir", str(work / "dvclive"),
+                        "--params", str(vparams),
+                    ],
+                    dry,
+                )  # fmt: skip
+                if res is not None and res.returncode != 0:
+                    results[vid], notes[vid] = None, f"mvp train exited {res.returncode}"
+                    train[vid] = None
+                    continue
+        if not metrics.is_file():
+            res = _run(
+                [
+                    "mvp", "results", "--checkpoint", str(ckpt), "--optima", str(optima),
+                    "--samples", str(samples), "--metrics", str(metrics),
+                    "--report", str(work / "results.md"), "--plots", str(work / "plots"),
+                    "--methods", RESULTS_METHODS, "--cgn-trials", "0", "--params", str(vparams),
+                ],
+                dry,
+            )  # fmt: skip
+            if res is not None and res.returncode != 0:
+                results[vid], notes[vid] = None, f"mvp results exited {res.returncode}"
+                train[vid] = None
+                continue
+        if dry:
+            continue
+        results[vid] = json.loads(metrics.read_text())
+        train[vid] = json.loads(train_json.read_text()) if train_json.is_file() else None
+        print(f"ablation {vid}: {time.perf_counter() - t0:.0f} s", flush=True)
+    return results, notes, train
+
+
+def _diff(d: PairedDiff) -> str:
+    return f"{d.diff:+.1f} [{d.low:+.1f}, {d.high:+.1f}]"
+
+
+def paired_tables(
+    results: dict[str, dict | None],
+    train: dict[str, dict | None] | None = None,
+    notes: dict[str, str] | None = None,
+    bootstrap: int = 4000,
+) -> str:
+    """Markdown of the ``results`` protocol: per detector and axis, a row per variant with its
+    SR-5 per group, the paired ΔSR-5 against the full model and against the initial view (95 %
+    bootstrap intervals over the shared trials), and the test translation error of its training.
+    """
+    train, notes = train or {}, notes or {}
+    full = results.get("full")
+    lines = [
+        "# Ablations at power (paper §IV-D, the `make results` protocol)",
+        "",
+        "SR-5 in percent of the `optimized` view (MVPNet's relook). Every variant was trained on",
+        "the same samples and run on the very same trials (`mvp results --methods "
+        f"{RESULTS_METHODS}`); Δ are paired over those trials, 95 % bootstrap intervals. "
+        "Generated by `scripts/ablations.py --protocol results`.",
+    ]
+    if full is None:
+        return "\n".join([*lines, "", "The full model's run is missing: no paired rows."]) + "\n"
+    dets = [d for d in full.get("per_trial", {})]
+    for det in dets:
+        for title, rows in AXES.values():
+            lines += [
+                "",
+                f"## {title} — {det}",
+                "",
+                "| Variant | Similar SR-5 | Δ vs full | Δ vs initial | Novel SR-5 | Δ vs full "
+                "| Δ vs initial | test Δt (cm) |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+            for vid, label, _ in rows:
+                m = results.get(vid)
+                if m is None:
+                    lines.append(f"| {label} | " + " | ".join(["–"] * 7) + " |")
+                    continue
+                cells = []
+                for g in GROUPS:
+                    sr = rates(m, det, "optimized")[(g, "sr5")]
+                    cells.append(_fmt(sr, False))
+                    if vid == "full":
+                        cells.append("—")
+                    else:
+                        d, _ = paired_runs(
+                            full, m, det, g, "optimized", "optimized", boot=bootstrap
+                        )
+                        cells.append(_diff(d["sr5"]))
+                    d, _ = paired_runs(m, m, det, g, "initial", "optimized", boot=bootstrap)
+                    cells.append(_diff(d["sr5"]))
+                t = (train.get(vid) or {}).get("test", {}).get("trans_err_cm")
+                cells.append(f"{t:.1f}" if isinstance(t, int | float) else "–")
+                lines.append(f"| {label} | " + " | ".join(cells) + " |")
+            init = rates(full, det, "initial")
+            n = {g: len(full["per_trial"][det][g]["trial"]) for g in GROUPS}
+            lines += [
+                "",
+                "Initial view, no relook: "
+                + ", ".join(
+                    f"{g} SR-5 {_fmt(init[(g, 'sr5')], False)} ({n[g]} trials)" for g in GROUPS
+                )
+                + ".",
+            ]
+            missing = [
+                f"`{vid}`: {notes.get(vid, 'no metrics')}"
+                for vid, _, _ in rows
+                if results.get(vid) is None
+            ]
+            if missing:
+                lines += ["", "Missing: " + "; ".join(missing) + "."]
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--protocol",
+        choices=("results", "evaluate"),
+        default="evaluate",
+        help="results: train + `mvp results` per variant, paired (make ablations); evaluate: "
+        "one dvc experiment per variant, the evaluate stage's trials",
+    )
+    ap.add_argument(
+        "--full-checkpoint",
+        type=Path,
+        default=None,
+        help="results protocol: the full model's checkpoint, already trained (else trained)",
+    )
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="results protocol")
     ap.add_argument("--queue", action="store_true", help="dvc exp run --queue + dvc queue start")
     ap.add_argument("--jobs", type=int, default=1, help="parallel queue workers (--queue)")
     ap.add_argument(
@@ -306,6 +518,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-only", action="store_true", help="re-render from --results")
     ap.add_argument("--dry-run", action="store_true")
     a = ap.parse_args(argv)
+    if a.protocol == "results":
+        return main_results(a)
     if a.report_only:
         saved = json.loads(a.results.read_text())
         results, notes = saved["results"], saved.get("notes", {})
@@ -321,6 +535,43 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"ablations: {sum(v is not None for v in results.values())}/{len(results)} variants "
         f"-> {a.report}"
+    )
+    return 0 if all(v is not None for v in results.values()) else 1
+
+
+def main_results(a: argparse.Namespace) -> int:
+    results_json = Path("reports/ablations_results.json")
+    report = Path("reports/ablations_results.md")
+    if a.report_only:
+        saved = json.loads(results_json.read_text())
+        results = {
+            vid: json.loads((RESULTS_METRICS / f"{vid}.json").read_text())
+            if (RESULTS_METRICS / f"{vid}.json").is_file()
+            else None
+            for vid in saved["variants"]
+        }
+        train, notes = saved["train"], saved.get("notes", {})
+    else:
+        if a.full_checkpoint is not None and not a.full_checkpoint.is_file():
+            raise SystemExit(f"ablations: --full-checkpoint {a.full_checkpoint}: no such file")
+        results, notes, train = run_results(a.extra, a.dry_run, a.only, a.params, a.full_checkpoint)
+        if a.dry_run:
+            return 0
+    try:
+        md = paired_tables(results, train, notes)
+    except MvpError as err:
+        raise SystemExit(f"ablations: {err}") from None
+    slim = {
+        vid: {"test": (t or {}).get("test"), "n_train": (t or {}).get("n_train")}
+        for vid, t in train.items()
+    }
+    results_json.write_text(
+        json.dumps({"variants": list(results), "train": slim, "notes": notes}, indent=1)
+    )
+    report.write_text(md)
+    print(
+        f"ablations: {sum(v is not None for v in results.values())}/{len(results)} variants "
+        f"-> {report}"
     )
     return 0 if all(v is not None for v in results.values()) else 1
 

@@ -5,10 +5,15 @@ from __future__ import annotations
 import importlib.util
 import json
 import re
+import subprocess
+from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 
 from pipeline.config import ModelConfig
+from pipeline.errors import MvpError
 from tests.conftest import REPO
 
 _spec = importlib.util.spec_from_file_location("ablations", REPO / "scripts" / "ablations.py")
@@ -182,3 +187,140 @@ def test_point_encoder_registry_config_and_ablations_agree():
     assert set(by_set) == set(sets[1:])
     for name, vid in by_set.items():
         assert registry.POINT_ENCODER_SETS[name].ablation.variant == vid
+
+
+# --- the make-results protocol ---------------------------------------------------------------
+
+
+def paired_metrics(shift: int, n: int = 120) -> dict:
+    """A ``mvp results`` metrics dict with per-trial counts on ``n`` trials per group: the same
+    initial outcomes for every ``shift``; optimized gains ``shift`` grasps on every third trial."""
+    rng = np.random.default_rng(5)
+    out: dict = {"per_trial": {}}
+    for det in ("antipodal", "tsdf"):
+        out[det], out["per_trial"][det] = {}, {}
+        for g in ("similar", "novel"):
+            init = rng.integers(0, 5, n)
+            opt = np.minimum(5, init + (np.arange(n) % 3 == 0) * shift)
+            out["per_trial"][det][g] = {
+                "trial": list(range(n)),
+                "object": [f"o{t % 4}" for t in range(n)],
+                "c1": {
+                    "initial": [int(c > 2) for c in init],
+                    "optimized": [int(c > 2) for c in opt],
+                },
+                "c5": {"initial": init.tolist(), "optimized": opt.tolist()},
+            }
+            out[det][g] = {
+                m: {"sr1": 100.0 * np.mean(np.array(c) > 2), "sr5": 100.0 * np.mean(c) / 5}
+                for m, c in (("initial", init), ("optimized", opt))
+            }
+    return out
+
+
+def test_variant_params_apply_the_model_settings_and_extras():
+    base = {"seed": 0, "model": {"width": 128}, "train": {"epochs": 8}}
+    out = abl.variant_params(base, abl.variants()["mask_only"], ["train.epochs=2", "++x.y=[1, 2]"])
+    assert out["model"]["modalities"] == "mask" and out["model"]["width"] == 128
+    assert out["train"]["epochs"] == 2 and out["x"] == {"y": [1, 2]}
+    assert base == {"seed": 0, "model": {"width": 128}, "train": {"epochs": 8}}  # not modified
+    with pytest.raises(SystemExit, match="expected KEY=VALUE"):
+        abl.variant_params(base, {}, ["train.epochs"])
+
+
+def test_paired_tables_give_each_variant_its_paired_deltas():
+    results = {vid: paired_metrics(1 if vid == "full" else 2) for vid in abl.variants()}
+    results["points_only"] = None
+    train = {vid: {"test": {"trans_err_cm": 6.5}} for vid in abl.variants()}
+    md = abl.paired_tables(results, train, {"points_only": "mvp train exited 1"}, bootstrap=300)
+    assert md.count("| Variant | Similar SR-5 | Δ vs full |") == 6  # 3 axes × 2 detectors
+    rows = table_rows(md, "Tables II-III) — antipodal")
+    full, mask = rows["Point Cloud + Mask (Ours)"], rows["w/o Point Cloud"]
+    assert full[1] == "—" and full[-1] == "6.5"
+    f = results["full"]["per_trial"]["antipodal"]["similar"]["c5"]["optimized"]
+    m = results["mask_only"]["per_trial"]["antipodal"]["similar"]["c5"]["optimized"]
+    want = 100 * (np.mean(m) - np.mean(f)) / 5
+    assert mask[1].startswith(f"{want:+.1f} [")
+    lo, hi = (float(x) for x in re.findall(r"\[([-+\d.]+), ([-+\d.]+)\]", mask[1])[0])
+    assert 0 < lo <= want <= hi
+    assert rows["w/o Mask"] == ["–"] * 7 and "`points_only`: mvp train exited 1" in md
+    assert "similar SR-5" in md.split("Initial view, no relook:", 1)[1].split("\n")[0]
+    assert "(120 trials)" in md
+    # another scene in a variant's initial outcomes: refused, they are not paired trials
+    results["mask_only"]["per_trial"]["antipodal"]["similar"]["c5"]["initial"][3] += 1
+    with pytest.raises(MvpError, match="not the same trials"):
+        abl.paired_tables(results, train, bootstrap=100)
+    assert "missing: no paired rows" in abl.paired_tables({"mask_only": None}).lower()
+
+
+def test_results_protocol_runs_trains_and_resumes(tmp_path, monkeypatch):
+    """The command sequence, with ``_run`` standing in for the subprocesses (it writes what
+    ``mvp train`` / ``mvp results`` would); a second run with the same settings reruns nothing,
+    a changed setting reruns that variant."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "params.yaml").write_text("seed: 0\nmodel: {width: 128}\n")
+    full_ck = tmp_path / "mvpnet.pt"
+    full_ck.write_bytes(b"ck")
+    (tmp_path / "metrics").mkdir()
+    (tmp_path / "metrics" / "train.json").write_text(json.dumps({"test": {"trans_err_cm": 5.0}}))
+    calls: list[list[str]] = []
+
+    def fake_run(cmd, dry):
+        calls.append(cmd)
+        out = Path(cmd[cmd.index("--metrics") + 1])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if cmd[1] == "train":
+            Path(cmd[cmd.index("--model-out") + 1]).write_bytes(b"ck")
+            out.write_text(json.dumps({"test": {"trans_err_cm": 9.0}}))
+        else:
+            out.write_text(json.dumps(paired_metrics(1)))
+        return subprocess.CompletedProcess(cmd, 0)
+
+    monkeypatch.setattr(abl, "_run", fake_run)
+    only = ["mask_only", "full"]
+    results, notes, train = abl.run_results([], False, only, Path("params.yaml"), full_ck)
+    assert [c[1] for c in calls] == ["train", "results", "results"]
+    assert calls[2][calls[2].index("--checkpoint") + 1] == str(full_ck)  # full: not retrained
+    assert "--methods" in calls[1] and calls[1][calls[1].index("--cgn-trials") + 1] == "0"
+    vparams = yaml.safe_load((tmp_path / "models/ablations/mask_only/params.yaml").read_text())
+    assert vparams["model"]["modalities"] == "mask" and vparams["model"]["width"] == 128
+    assert (
+        train["full"]["test"]["trans_err_cm"] == 5.0
+        and train["mask_only"]["test"]["trans_err_cm"] == 9.0
+    )
+    assert set(results) == set(only) and not notes
+    calls.clear()
+    abl.run_results([], False, only, Path("params.yaml"), full_ck)
+    assert calls == []  # resumed: everything is there
+    abl.run_results(["train.epochs=1"], False, ["mask_only"], Path("params.yaml"), full_ck)
+    assert [c[1] for c in calls] == ["train", "results"]
+
+    def failing(cmd, dry):
+        return subprocess.CompletedProcess(cmd, 3)
+
+    monkeypatch.setattr(abl, "_run", failing)
+    results, notes, _ = abl.run_results(
+        ["train.epochs=2"], False, ["mask_only"], Path("params.yaml")
+    )
+    assert results == {"mask_only": None} and notes == {"mask_only": "mvp train exited 3"}
+    assert not (tmp_path / "metrics/ablations/mask_only.json").exists()  # no stale metrics left
+
+
+def test_results_protocol_report_only_and_dry_run(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "params.yaml").write_text("seed: 0\nmodel: {width: 128}\n")
+    assert abl.main(["--protocol", "results", "--dry-run", "--only", "no_transformer"]) == 0
+    cmds = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("+ mvp ")]
+    assert [c.split()[2] for c in cmds] == ["train", "results"]
+    assert not (tmp_path / "models").exists()  # a dry run writes nothing
+    (tmp_path / "metrics/ablations").mkdir(parents=True)
+    (tmp_path / "reports").mkdir()
+    for vid, shift in (("full", 1), ("no_transformer", 0)):
+        (tmp_path / f"metrics/ablations/{vid}.json").write_text(json.dumps(paired_metrics(shift)))
+    saved = {"variants": ["no_transformer", "full"], "train": {}, "notes": {}}
+    (tmp_path / "reports/ablations_results.json").write_text(json.dumps(saved))
+    assert abl.main(["--protocol", "results", "--report-only"]) == 0
+    md = (tmp_path / "reports/ablations_results.md").read_text()
+    rows = table_rows(md, "Tables VI-VII) — tsdf")
+    assert rows["MVPNet (Ours)"][1] == "—" and rows["w/o Transformer"][1].startswith("-")
+    assert rows["w/o PointNet++"] == ["–"] * 7

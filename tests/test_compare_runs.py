@@ -1,4 +1,5 @@
-"""Pairing two runs afterwards: per-trial counts in the metrics and scripts/compare_runs.py."""
+"""Pairing two runs afterwards: per-trial counts in the metrics, ``metrics.paired_runs`` (which
+scripts/compare_runs.py and scripts/ablations.py print) and the script itself."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import pytest
 from pipeline import evaluation as ev
 from pipeline.errors import MvpError
 from pipeline.evaluation.aggregate import finite
+from pipeline.metrics import paired_runs
 from tests.test_evaluation import setup  # noqa: F401 (fixture)
 from tests.test_evaluation_results import _trial
 
@@ -43,12 +45,12 @@ def test_per_trial_counts_pair_two_runs(setup):  # noqa: F811
     assert pt["c5"]["optimized"] == [sum(r.views["optimized"].outcomes["antipodal"]) for r in a]
     # through JSON, as the script reads them
     ma, mb = json.loads(json.dumps(finite(ma))), json.loads(json.dumps(finite(mb)))
-    d, n = compare_runs.paired(ma, mb, "antipodal", "similar", "optimized", "optimized", 5, 2000)
+    d, n = paired_runs(ma, mb, "antipodal", "similar", "optimized", "optimized", 5, 2000)
     c5 = [np.array([sum(r.views["optimized"].outcomes["antipodal"]) for r in rs]) for rs in (a, b)]
     want = 100 * float(np.mean(c5[1] - c5[0])) / 5
     assert n == 300 and d["sr5"].diff == pytest.approx(want)
     assert 0 < d["sr5"].low <= want <= d["sr5"].high
-    d0, _ = compare_runs.paired(ma, ma, "antipodal", "similar", "optimized", "optimized", 5, 500)
+    d0, _ = paired_runs(ma, ma, "antipodal", "similar", "optimized", "optimized", 5, 500)
     assert (d0["sr5"].diff, d0["sr5"].low, d0["sr5"].high) == (0.0, 0.0, 0.0)
 
 
@@ -57,6 +59,32 @@ def test_runs_on_other_trials_are_refused(setup):  # noqa: F811
     ma, mb, _, _ = _runs(p, 0)
     mb["per_trial"]["antipodal"]["similar"]["c5"]["initial"][7] += 1  # another scene
     with pytest.raises(MvpError, match="not the same trials"):
-        compare_runs.paired(ma, mb, "antipodal", "similar", "optimized", "optimized", 5, 100)
+        paired_runs(ma, mb, "antipodal", "similar", "optimized", "optimized", 5, 100)
     with pytest.raises(MvpError, match="not in run"):
-        compare_runs.paired(ma, ma, "antipodal", "similar", "optimized", "label", 5, 100)
+        paired_runs(ma, ma, "antipodal", "similar", "optimized", "label", 5, 100)
+
+
+def test_the_script_prints_the_paired_table(setup, tmp_path, monkeypatch, capsys):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    ma, mb, _, _ = _runs(p, 1)
+    for name, m in (("a.json", ma), ("b.json", mb)):
+        (tmp_path / name).write_text(json.dumps(finite(m)))
+    monkeypatch.setattr(
+        "sys.argv", ["compare_runs", str(tmp_path / "a.json"), str(tmp_path / "b.json")]
+    )
+    compare_runs.main()
+    rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| antipodal")]
+    d, n = paired_runs(
+        json.loads((tmp_path / "a.json").read_text()),
+        json.loads((tmp_path / "b.json").read_text()),
+        "antipodal",
+        "similar",
+        "optimized",
+        "optimized",
+        5,
+        4000,
+    )
+    assert rows == [
+        f"| antipodal | similar | {d['sr5'].diff:+.1f} [{d['sr5'].low:+.1f}, {d['sr5'].high:+.1f}] "
+        f"| {d['sr1'].diff:+.1f} [{d['sr1'].low:+.1f}, {d['sr1'].high:+.1f}] | {n} |"
+    ]

@@ -79,6 +79,7 @@ model:
   point_encoders: pointnext_pointnet2   # | pointnext | pointnet2 | pointnet2_mlp | pointnext_mlp
   fusion: transformer               # | mlp
   input_frame: world                # | camera (paper) | gravity: world = the cloud in the world axes, centred on the camera
+  privileged_pose: false            # true: the sim-only ceiling, the object's true pose as one more input (docs/architecture.md)
   width: 128
   layers: 2
   heads: 4

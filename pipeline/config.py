@@ -222,6 +222,11 @@ class ModelConfig(_Section):
         description="frame of the cloud and of the prediction (pipeline/model/frames.py): "
         "camera (paper), gravity or world (built with the camera's known orientation)",
     )
+    privileged_pose: bool = Field(
+        False,
+        description="the sim-only ceiling (docs/architecture.md, 'The privileged ceiling'): the "
+        "object's true pose relative to the camera enters as a token; a robot does not know it",
+    )
     width: int = Field(128, ge=8)
     layers: int = Field(2, ge=1)
     heads: int = Field(4, ge=1)

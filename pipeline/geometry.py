@@ -20,6 +20,19 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(np.asarray(q, dtype=np.float64), scalar_first=True).as_matrix()
 
 
+def object_in_camera(cam_pose: np.ndarray, obj_pose: np.ndarray) -> np.ndarray:
+    """(..., 7) world camera and object poses -> (..., 9): the object's position in the camera
+    frame and the first two columns of its rotation there (the privileged ceiling's input,
+    ``model.privileged_pose``; the inverse of the camera's pose in the object frame)."""
+    cam = np.asarray(cam_pose, dtype=np.float64)
+    obj = np.asarray(obj_pose, dtype=np.float64)
+    Rc = quat_to_matrix(cam[..., 3:])  # (..., 3, 3) camera -> world
+    Rc_t = np.swapaxes(Rc, -1, -2)
+    p = (Rc_t @ (obj[..., :3] - cam[..., :3])[..., None])[..., 0]  # (..., 3)
+    R_rel = Rc_t @ quat_to_matrix(obj[..., 3:])  # (..., 3, 3) object -> camera
+    return np.concatenate([p, R_rel[..., :, 0], R_rel[..., :, 1]], axis=-1)
+
+
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """R: (..., 3, 3) -> (..., 4) w-x-y-z with w >= 0 (canonical sign)."""
     q = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(scalar_first=True)

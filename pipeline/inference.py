@@ -114,10 +114,20 @@ def read_mask(path: Path | str) -> np.ndarray:
 # --- checkpoints -----------------------------------------------------------------------------
 
 
+def stored_model_config(cfg: ModelConfig) -> dict[str, Any]:
+    """The model config as checkpoints and params hashes store it: ``privileged_pose`` only when
+    set, so checkpoints written before the key existed read as what they are (not privileged)
+    and a retrain of the same params writes the same bytes as before."""
+    out = cfg.model_dump(mode="json")
+    if not cfg.privileged_pose:
+        del out["privileged_pose"]
+    return out
+
+
 def params_hash(cfg_model: ModelConfig, cfg_train: TrainConfig) -> str:
     """sha256 of the canonical JSON of the model and train params that made a checkpoint."""
     blob = json.dumps(
-        {"model": cfg_model.model_dump(mode="json"), "train": cfg_train.model_dump(mode="json")},
+        {"model": stored_model_config(cfg_model), "train": cfg_train.model_dump(mode="json")},
         sort_keys=True,
         separators=(",", ":"),
     )
@@ -142,7 +152,7 @@ def checkpoint_payload(
     return {
         "format": CHECKPOINT_FORMAT,
         "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
-        "model_config": cfg.model_dump(mode="json"),
+        "model_config": stored_model_config(cfg),
         "n_points": int(n_points),
         "mask_size": int(mask_size),
         "params_hash": phash,
@@ -168,7 +178,7 @@ def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) 
         want = expected_cfg.model_dump(mode="json")
         diff = [
             f"model.{k}: checkpoint {v!r}, params {want[k]!r}"
-            for k, v in ck["model_config"].items()
+            for k, v in cfg.model_dump(mode="json").items()
             if want.get(k) != v
         ]
         raise MvpError(
@@ -191,8 +201,14 @@ def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) 
 
 
 @torch.no_grad()
-def forward_one(net, mask: torch.Tensor, points: torch.Tensor, cam_q: torch.Tensor | None = None):
-    """``net(mask, points, cam_q)`` for a batch of one, on one intra-op thread.
+def forward_one(
+    net,
+    mask: torch.Tensor,
+    points: torch.Tensor,
+    cam_q: torch.Tensor | None = None,
+    obj_rel: torch.Tensor | None = None,
+):
+    """``net(mask, points, cam_q, obj_rel)`` for a batch of one, on one intra-op thread.
 
     A batch-1 forward's ops are too small to split: on 2 cores torch's default of two threads
     made a decision 4-6x slower whenever the other core was busy (0.43 s vs 0.07 s, measured
@@ -200,18 +216,34 @@ def forward_one(net, mask: torch.Tensor, points: torch.Tensor, cam_q: torch.Tens
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return net(mask, points, cam_q)
+        return net(mask, points, cam_q, obj_rel)
     finally:
         torch.set_num_threads(threads)
 
 
 @torch.no_grad()
 def predict(
-    model: LoadedModel, mask: np.ndarray, points: np.ndarray, cam_q: np.ndarray | None = None
+    model: LoadedModel,
+    mask: np.ndarray,
+    points: np.ndarray,
+    cam_q: np.ndarray | None = None,
+    obj_rel: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Preprocessed inputs (mask (M, M), points (P, 3) camera frame) -> Δt (3,) m, Δq (4,) w>=0,
     both in the camera frame.  ``cam_q`` (4,): the camera's world orientation w-x-y-z, which a
-    checkpoint whose ``model.input_frame`` is not ``camera`` needs (ignored otherwise)."""
+    checkpoint whose ``model.input_frame`` is not ``camera`` needs (ignored otherwise).
+    ``obj_rel`` (9,): the object's true pose in the camera frame
+    (:func:`pipeline.geometry.object_in_camera`), which only the privileged ceiling
+    (``model.privileged_pose``) needs."""
+    rel = None
+    if model.cfg.privileged_pose:
+        r = None if obj_rel is None else np.asarray(obj_rel, dtype=np.float64).reshape(-1)
+        if r is None or r.shape != (9,) or not np.isfinite(r).all():
+            raise MvpError(
+                "predict: this checkpoint is the privileged ceiling (model.privileged_pose) and "
+                "needs the object's true pose; pass --obj-pose x y z qw qx qy qz with --cam-pose"
+            )
+        rel = torch.from_numpy(r.astype(np.float32))[None]  # (1, 9)
     q = None
     if model.cfg.needs_pose:
         if cam_q is None:
@@ -234,7 +266,7 @@ def predict(
         )
     m = torch.from_numpy(mask.astype(np.float32))[None, None]  # (1, 1, M, M)
     p = torch.from_numpy(points)[None]  # (1, P, 3)
-    dt, dq = forward_one(model.net, m, p, q)
+    dt, dq = forward_one(model.net, m, p, q, rel)
     dq = geometry.canonical_quat(dq[0].double().numpy())
     return dt[0].double().numpy(), dq / np.linalg.norm(dq)
 

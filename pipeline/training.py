@@ -143,14 +143,16 @@ def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch
 
 def model_inputs(
     net: MVPNet, b: dict[str, torch.Tensor]
-) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
-    """(mask (B, 1, M, M) or None, points (B, P, 3) or None, cam_q (B, 4) or None) of a loader
-    batch: the inputs of the modalities ``net`` was built with (``model.modalities``) and the
-    camera's orientation when its ``model.input_frame`` needs it."""
+) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+    """(mask (B, 1, M, M) or None, points (B, P, 3) or None, cam_q (B, 4) or None, obj_rel
+    (B, 9) or None) of a loader batch: the inputs of the modalities ``net`` was built with
+    (``model.modalities``), the camera's orientation when its ``model.input_frame`` needs it and
+    the object's true pose for the privileged ceiling (``model.privileged_pose``)."""
     return (
         b["mask"] if net.cfg.use_mask else None,
         b["points"] if net.cfg.use_points else None,
         b["cam_q"] if net.cfg.needs_pose else None,
+        b["obj_rel"] if net.cfg.privileged_pose else None,
     )
 
 

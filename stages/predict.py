@@ -35,6 +35,13 @@ def predict(
             "whose model.input_frame is gravity or world"
         ),
     ] = None,
+    obj_pose: Annotated[
+        Pose7 | None,
+        typer.Option(
+            help="the object's true pose x y z qw qx qy qz (world), with --cam-pose: needed "
+            "only by the privileged ceiling (model.privileged_pose), which a robot cannot run"
+        ),
+    ] = None,
     params: Annotated[
         Path | None,
         typer.Option(
@@ -44,6 +51,7 @@ def predict(
 ) -> None:
     """Predict the camera adjustment to the optimal observation viewpoint."""
     from pipeline.config import load_params
+    from pipeline.geometry import object_in_camera
     from pipeline.inference import load_model, preprocess, read_depth, read_mask, target_pose
     from pipeline.inference import predict as run_model
 
@@ -54,7 +62,10 @@ def predict(
         m, depth=d, intrinsics=(fx, fy, cx, cy), n_points=model.n_points, mask_size=model.mask_size
     )
     # a checkpoint of a non-camera model.input_frame needs the pose (predict says so without it)
-    dt, dq = run_model(model, *inputs, None if cam_pose is None else np.array(cam_pose[3:]))
+    if obj_pose is not None and cam_pose is None:
+        raise typer.BadParameter("--obj-pose needs --cam-pose (the object's pose relative to it)")
+    rel = None if obj_pose is None else object_in_camera(np.array(cam_pose), np.array(obj_pose))
+    dt, dq = run_model(model, *inputs, None if cam_pose is None else np.array(cam_pose[3:]), rel)
     out = {"delta_t": dt.tolist(), "delta_q": dq.tolist()}
     if cam_pose is not None:
         out["target_pose"] = target_pose(np.array(cam_pose), dt, dq).tolist()

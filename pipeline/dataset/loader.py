@@ -19,8 +19,9 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from pipeline.dataset.schema import SAMPLE_ARRAYS, SPLITS
 from pipeline.errors import MvpError
+from pipeline.geometry import object_in_camera
 
-MODEL_ARRAYS = ("mask", "points", "delta_t", "delta_q", "cam_pose")
+MODEL_ARRAYS = ("mask", "points", "delta_t", "delta_q", "cam_pose", "obj_pose")
 
 
 @dataclass(frozen=True)
@@ -91,7 +92,9 @@ class SamplesDataset(IterableDataset):
 
     ``mask`` (1, M, M) float32 in {0, 1}; ``points`` (P, 3) float32 camera frame, metres;
     ``delta_t`` (3,) float32; ``delta_q`` (4,) float32 w-x-y-z; ``cam_q`` (4,) float32, the
-    camera's world orientation w-x-y-z (``model.input_frame``); ``index`` int64 row in the split.
+    camera's world orientation w-x-y-z (``model.input_frame``); ``obj_rel`` (9,) float32, the
+    object's true pose in the camera frame (``model.privileged_pose`` only,
+    :func:`pipeline.geometry.object_in_camera`); ``index`` int64 row in the split.
 
     Args:
         shuffle: permute shards per epoch and shuffle samples inside a buffer of ``buffer`` items.
@@ -136,6 +139,8 @@ class SamplesDataset(IterableDataset):
             dt = torch.from_numpy(block["delta_t"].astype(np.float32, copy=False))
             dq = torch.from_numpy(block["delta_q"].astype(np.float32, copy=False))
             cam_q = torch.from_numpy(block["cam_pose"][:, 3:].astype(np.float32))
+            rel = object_in_camera(block["cam_pose"], block["obj_pose"]).astype(np.float32)
+            obj_rel = torch.from_numpy(rel)
             for i in range(s1 - s0):
                 yield {
                     "mask": mask[i],
@@ -143,6 +148,7 @@ class SamplesDataset(IterableDataset):
                     "delta_t": dt[i],
                     "delta_q": dq[i],
                     "cam_q": cam_q[i],
+                    "obj_rel": obj_rel[i],
                     "index": torch.tensor(s0 + i, dtype=torch.long),
                 }
 

@@ -84,7 +84,13 @@ def run_declutter(job: Job, round_: int, detector: DetectFn | None = None, execu
                     if run == "optimized":
                         seen_c = estimated_centre(view, params)
                         pose, _, _ = predict_view(
-                            net, view, seen_c, params, world.layout, sub(run, i, attempt)
+                            net,
+                            view,
+                            seen_c,
+                            params,
+                            world.layout,
+                            sub(run, i, attempt),
+                            world.pose(i),  # read only by the privileged ceiling
                         )
                         view = world.observe(pose, target=i, from_s0=False)
                     g = detector(view, sub("detect", run, i, attempt), params)

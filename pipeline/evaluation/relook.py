@@ -4,9 +4,10 @@ Every method gets a :class:`RelookContext` (the initial view, the object's centr
 from it, streams, the world for rendering candidate views) and returns a :class:`Decision`: the
 camera pose to observe from, or ``None`` when the method cannot be applied to this trial (e.g.
 ``label`` for an object without an Eq. 1 optimum).  Adding a baseline is one function decorated
-with :func:`register_relook`.  No method is given the object's true pose, except ``label`` (and ``label_yaw``), which carries
-the object's optimum to its pose exactly as the training labels do (its clamping and aiming
-still use the estimate).
+with :func:`register_relook`.  No method is given the object's true pose, except ``label`` (and
+``label_yaw``), which carries the object's optimum to its pose exactly as the training labels do
+(its clamping and aiming still use the estimate), and ``optimized`` when the checkpoint is the
+privileged ceiling (``model.privileged_pose``), a diagnostic no robot can run.
 
 The oracle's scoring loop (:func:`score_view`, :func:`oracle_search`) lives here too: the
 evaluation and ``benchmarks/label_views.py`` / ``benchmarks/quality_physics.py`` use it.
@@ -136,18 +137,32 @@ def estimated_centre(view: View, params: Params) -> np.ndarray:
 
 
 def predict_view(
-    model, view: View, centre: np.ndarray, params: Params, layout, rng: np.random.Generator
+    model,
+    view: View,
+    centre: np.ndarray,
+    params: Params,
+    layout,
+    rng: np.random.Generator,
+    obj_pose: np.ndarray | None = None,
 ) -> tuple[np.ndarray, bool, bool]:
     """MVPNet relook from ``view``: (target pose (7,), clamped, predicted)."""
-    pose, clamped, predicted, _ = predict_relook(model, view, centre, params, layout, rng)
+    pose, clamped, predicted, _ = predict_relook(model, view, centre, params, layout, rng, obj_pose)
     return pose, clamped, predicted
 
 
 def predict_relook(
-    model, view: View, centre: np.ndarray, params: Params, layout, rng: np.random.Generator
+    model,
+    view: View,
+    centre: np.ndarray,
+    params: Params,
+    layout,
+    rng: np.random.Generator,
+    obj_pose: np.ndarray | None = None,
 ) -> tuple[np.ndarray, bool, bool, np.ndarray | None]:
     """:func:`predict_view` plus the raw predicted position (3,) world, before any clamp (None
-    when nothing was predicted)."""
+    when nothing was predicted).  ``obj_pose`` (7,): the object's true world pose, passed to the
+    network only when it is the privileged ceiling (``model.privileged_pose``)."""
+    from pipeline.geometry import object_in_camera
     from pipeline.inference import predict, preprocess, target_pose
 
     if int(view.mask.sum()) < MIN_MASK_PIXELS or len(view.obj_points) < MIN_MASK_PIXELS:
@@ -159,7 +174,10 @@ def predict_relook(
         mask_size=model.mask_size,
         rng=rng,
     )
-    dt, dq = predict(model, m, p, view.cam_pose[3:])  # one torch thread (see predict)
+    rel = None
+    if model.cfg.privileged_pose and obj_pose is not None:
+        rel = object_in_camera(view.cam_pose, obj_pose)
+    dt, dq = predict(model, m, p, view.cam_pose[3:], rel)  # one torch thread (see predict)
     target = target_pose(view.cam_pose, dt, dq)
     raw = np.asarray(target[:3], dtype=np.float64).copy()
     pos, clamped = clamp_to_region(target[:3], centre, params.views, layout, rng)
@@ -249,6 +267,8 @@ class RelookContext:
                  (optima rendered at several ``render.yaws_deg``), or None: only ``label_yaw``
     world_offset:(3,) the training set's mean optimum offset from the object centre, or None
     net:         () -> the loaded MVPNet (lazy)
+    true_obj_pose: (7,) the object's true world pose at S0, or None: only the privileged
+                 ceiling (a ``model.privileged_pose`` network) is given it
     """
 
     params: Params
@@ -262,6 +282,7 @@ class RelookContext:
     label_pos: np.ndarray | None = None
     label_yaw_pos: np.ndarray | None = None
     world_offset: np.ndarray | None = None
+    true_obj_pose: np.ndarray | None = None
     cache: dict[str, Any] = field(default_factory=dict)
 
     def prediction(self) -> tuple[np.ndarray, bool, bool, np.ndarray | None, float]:
@@ -275,6 +296,7 @@ class RelookContext:
                 self.params,
                 self.layout,
                 self.stream("optimized"),
+                self.true_obj_pose,
             )
             self.cache["prediction"] = (*out, time.perf_counter() - t)
         return self.cache["prediction"]

@@ -201,6 +201,7 @@ def run_trial(
             label_pos=None if p_obj is None else best_position(centre, obj_pose0[3:], p_obj),
             label_yaw_pos=None if p_yaw is None else best_position(centre, obj_pose0[3:], p_yaw),
             world_offset=None if job.world_offset is None else np.asarray(job.world_offset),
+            true_obj_pose=obj_pose0,
         )
         for name in methods:
             if name == "initial":

@@ -150,8 +150,10 @@ class MVPNet(nn.Module):
         # is one token; with points, the rotated cloud carries it, and a points model's answer in
         # the world then depends only on the world-axis cloud (tests/test_frames.py)
         self.pose_token = MLP(6, cfg.width, cfg.width) if cfg.pose_token else None
+        # the sim-only ceiling: the object's true pose relative to the camera, in the input frame
+        self.privileged_token = MLP(9, cfg.width, cfg.width) if cfg.privileged_pose else None
         n_groups = (1 if cfg.use_mask else 0) + len(names) + (1 if cfg.use_points else 0)
-        n_groups += 1 if cfg.pose_token else 0
+        n_groups += (1 if cfg.pose_token else 0) + (1 if cfg.privileged_pose else 0)
         # a learned embedding per token group, so fusion can tell mask cells from point tokens
         self.group_embedding = nn.Parameter(torch.zeros(n_groups, cfg.width))
         nn.init.normal_(self.group_embedding, std=0.02)
@@ -188,7 +190,11 @@ class MVPNet(nn.Module):
         mask: torch.Tensor | None,
         points: torch.Tensor | None,
         cam_q: torch.Tensor | None = None,
+        obj_rel: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``obj_rel`` (B, 9): the object's true pose in the camera frame
+        (:func:`pipeline.geometry.object_in_camera`), read only by a ``model.privileged_pose``
+        model."""
         R = q_r = None
         if self.cfg.needs_pose:
             if cam_q is None:
@@ -222,6 +228,13 @@ class MVPNet(nn.Module):
         if self.pose_token is not None:
             axes = R[..., :, :2].transpose(-1, -2).reshape(-1, 6)  # camera x, y in the frame
             groups.append(self.pose_token(axes).unsqueeze(1))  # (B, 1, width)
+        if self.privileged_token is not None:
+            if obj_rel is None:
+                raise ValueError("MVPNet(privileged_pose=True) needs obj_rel (B, 9)")
+            rel = obj_rel.to(self.group_embedding).reshape(-1, 3, 3)  # rows: p, R[:, 0], R[:, 1]
+            if R is not None:
+                rel = rel @ R.transpose(-1, -2)  # each row vector into the input frame
+            groups.append(self.privileged_token(rel.reshape(-1, 9)).unsqueeze(1))
         groups = [g + e for g, e in zip(groups, self.group_embedding, strict=True)]
         z = self.fusion(groups)  # (B, width)
         out = self.head(z)  # (B, 7)
@@ -243,9 +256,10 @@ def count_parameters(net: nn.Module) -> int:
 
 def token_count(cfg: ModelConfig, mask_size: int) -> int:
     """Tokens entering fusion (without [CLS]): mask cells + point tokens + the centroid token
-    (+ the camera-pose token of a mask-only model in a non-camera ``input_frame``)."""
+    (+ the camera-pose token of a mask-only model in a non-camera ``input_frame``, + the
+    privileged pose token)."""
     cells = math.ceil(mask_size / 32) ** 2 if cfg.use_mask else 0
-    cells += 1 if cfg.pose_token else 0
+    cells += (1 if cfg.pose_token else 0) + (1 if cfg.privileged_pose else 0)
     if not cfg.use_points:
         return cells
     pts = sum(1 if n in ONE_TOKEN else cfg.centroids for n in ENCODER_SETS[cfg.point_encoders])

@@ -431,6 +431,7 @@ def paired_tables(
     ]
     if full is None:
         return "\n".join([*lines, "", "The full model's run is missing: no paired rows."]) + "\n"
+    lines += ["", "![paired ΔSR-5 against the full model](figures/ablations_results.png)"]
     dets = [d for d in full.get("per_trial", {})]
     for det in dets:
         for title, rows in AXES.values():
@@ -481,6 +482,55 @@ def paired_tables(
             if missing:
                 lines += ["", "Missing: " + "; ".join(missing) + "."]
     return "\n".join(lines) + "\n"
+
+
+def forest_plot(results: dict[str, dict | None], out: Path, bootstrap: int = 4000) -> Path | None:
+    """Each variant's paired ΔSR-5 against the full model (95 % interval), one panel per
+    detector × group: the figure of ``reports/ablations_results.md``.  None without the full
+    model's run."""
+    full = results.get("full")
+    if full is None:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = {vid: label for _, rows in AXES.values() for vid, label, _ in rows}
+    vids = [v for v in results if v != "full" and results[v] is not None]
+    dets = list(full.get("per_trial", {}))
+    fig, axes = plt.subplots(
+        len(dets), len(GROUPS), figsize=(9, 1.0 + 0.45 * len(vids) * len(dets)), squeeze=False
+    )
+    for i, det in enumerate(dets):
+        for j, g in enumerate(GROUPS):
+            ax = axes[i][j]
+            for y, vid in enumerate(vids):
+                d = paired_runs(
+                    full, results[vid], det, g, "optimized", "optimized", boot=bootstrap
+                )
+                d5 = d[0]["sr5"]
+                colour = "tab:red" if d5.high < 0 else "tab:green" if d5.low > 0 else "tab:gray"
+                ax.errorbar(
+                    d5.diff,
+                    y,
+                    xerr=[[d5.diff - d5.low], [d5.high - d5.diff]],
+                    fmt="o",
+                    color=colour,
+                    capsize=3,
+                )
+            ax.axvline(0.0, color="black", lw=0.8)
+            ax.set_yticks(range(len(vids)), [labels.get(v, v) for v in vids] if j == 0 else [])
+            ax.invert_yaxis()
+            ax.set_title(f"{det}, {g}", fontsize=9)
+            ax.set_xlabel("ΔSR-5 vs the full model (points, paired 95 %)", fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -569,9 +619,10 @@ def main_results(a: argparse.Namespace) -> int:
         json.dumps({"variants": list(results), "train": slim, "notes": notes}, indent=1)
     )
     report.write_text(md)
+    fig = forest_plot(results, Path("reports/figures/ablations_results.png"))
     print(
         f"ablations: {sum(v is not None for v in results.values())}/{len(results)} variants "
-        f"-> {report}"
+        f"-> {report}" + (f", {fig}" if fig else "")
     )
     return 0 if all(v is not None for v in results.values()) else 1
 

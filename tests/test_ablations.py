@@ -324,3 +324,5 @@ def test_results_protocol_report_only_and_dry_run(tmp_path, monkeypatch, capsys)
     rows = table_rows(md, "Tables VI-VII) — tsdf")
     assert rows["MVPNet (Ours)"][1] == "—" and rows["w/o Transformer"][1].startswith("-")
     assert rows["w/o PointNet++"] == ["–"] * 7
+    fig = tmp_path / "reports/figures/ablations_results.png"
+    assert fig.is_file() and fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -142,6 +142,14 @@ def _fmt(x: float | None, best: bool) -> str:
     return f"**{s}**" if best else s
 
 
+def _missing(rows, results: dict[str, dict | None], notes: dict[str, str]) -> list[str]:
+    """The report lines naming a table's variants without metrics (and why), or none."""
+    missing = [
+        f"`{vid}`: {notes.get(vid, 'no metrics')}" for vid, _, _ in rows if results.get(vid) is None
+    ]
+    return ["", "Missing: " + "; ".join(missing) + "."] if missing else []
+
+
 def ablation_tables(
     results: dict[str, dict | None],
     detector: str = "antipodal",
@@ -192,13 +200,7 @@ def ablation_tables(
                 )
                 + ".",
             ]
-        missing = [
-            f"`{vid}`: {notes.get(vid, 'no metrics')}"
-            for vid, _, _ in rows
-            if results.get(vid) is None
-        ]
-        if missing:
-            lines += ["", "Missing: " + "; ".join(missing) + "."]
+        lines += _missing(rows, results, notes)
     return "\n".join(lines) + "\n"
 
 
@@ -474,13 +476,7 @@ def paired_tables(
                 )
                 + ".",
             ]
-            missing = [
-                f"`{vid}`: {notes.get(vid, 'no metrics')}"
-                for vid, _, _ in rows
-                if results.get(vid) is None
-            ]
-            if missing:
-                lines += ["", "Missing: " + "; ".join(missing) + "."]
+            lines += _missing(rows, results, notes)
     return "\n".join(lines) + "\n"
 
 

@@ -6,13 +6,20 @@ Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelCon
   observation + one forward pass at batch 1 of the network as ``load_model`` returns it
   (``MVPNet.for_inference``), median of repeats.
 * ``train_samples_per_s``: forward + backward + AdamW step at batch ``train.batch_size`` on
-  synthetic inputs of the default shapes (the data loader is not included).
-* ``train_flops_over_matmul``: the training step's achieved FLOP/s (its FLOPs counted once with
-  ``torch.utils.flop_counter.FlopCounterMode``: matmuls, convolutions and attention, forward and
-  backward) ÷ the FLOP/s of a bare ``torch.matmul`` loop (float32, ``MATMUL_N``², same threads),
-  measured in this run; how close training is to what the machine's BLAS delivers (target
-  >= 0.25).  ``train_top_ops`` names the ops that take the step's time (``torch.profiler``,
-  self CPU time), which is where the rest goes.
+  synthetic inputs of the default shapes (the data loader is not included), with the point
+  encoders' training-mode BatchNorm paths of :mod:`pipeline.model.pointnet2`;
+  ``train_samples_per_s_plain_bn`` the same step with torch's own BatchNorm over every grouped
+  row (:func:`~pipeline.model.pointnet2.plain_batchnorm`, the reference), timed interleaved
+  with it in this run, and ``train_fused_over_plain`` their ratio.
+* ``train_flops_over_matmul``: the training step's achieved model FLOP/s ÷ the FLOP/s of a bare
+  ``torch.matmul`` loop (float32, ``MATMUL_N``², same threads), measured in this run; how close
+  training is to what the machine's BLAS delivers (target >= 0.25).  The model's FLOPs are
+  counted once with ``torch.utils.flop_counter.FlopCounterMode`` (matmuls, convolutions and
+  attention, forward and backward) on the plain-BatchNorm step, as MFU counts a model's FLOPs
+  and not its implementation's: the fused step adds small Gram products for its BatchNorm
+  statistics (``train_step_gflop_executed``), which are not credited.  ``train_top_ops`` names
+  the ops that take the step's time (``torch.profiler``, self CPU time), which is where the rest
+  goes.
 * ``oracle_over_oneshot``: the oracle (render and score ``evaluate.oracle_views`` candidate views
   of the real scene with ``scoring.quality``) ÷ ``decision_ms``, measured in this run
   (target >= 100).
@@ -22,6 +29,7 @@ The last stdout line is one JSON object.
 
 from __future__ import annotations
 
+import contextlib
 import statistics
 import sys
 import tempfile
@@ -37,10 +45,12 @@ from pipeline.geometry import look_at, matrix_to_quat
 from pipeline.inference import preprocess
 from pipeline.model.loss import mvp_loss
 from pipeline.model.mvpnet import build_model, count_parameters
+from pipeline.model.pointnet2 import plain_batchnorm
 from pipeline.training import make_optimizer
 
 HALF = np.array([0.025, 0.04, 0.03])  # oracle scene: a box, half extents in metres
-TRAIN_STEPS = 6
+TRAIN_ROUNDS = 5  # alternating blocks of fused and plain-BatchNorm training steps
+TRAIN_BLOCK = 3
 MATMUL_N = 512  # the bare loop's square matmul (float32)
 MATMUL_REPS = 40
 DECISIONS = 10
@@ -174,27 +184,35 @@ def train_setup(params: Params):
     return step, B
 
 
-def train_throughput(params: Params) -> tuple[float, float]:
-    """(samples/s, seconds per step), median of ``TRAIN_STEPS`` after one warm-up step."""
+def train_throughput(params: Params) -> dict[str, float]:
+    """Seconds per step with the fused BatchNorm paths and with plain BatchNorm: blocks of
+    ``TRAIN_BLOCK`` steps, alternating, ``TRAIN_ROUNDS`` of each (after a warm-up step), the
+    median block; alternating keeps a busy machine's drift out of the ratio."""
     step, B = train_setup(params)
-    times = []
-    for _ in range(TRAIN_STEPS + 1):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    sec = statistics.median(times[1:])
-    return B / sec, sec
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(TRAIN_ROUNDS):
+        for fused in (True, False):
+            with contextlib.nullcontext() if fused else plain_batchnorm():
+                step()  # warm-up of this path
+                t0 = time.perf_counter()
+                for _ in range(TRAIN_BLOCK):
+                    step()
+                times[fused].append((time.perf_counter() - t0) / TRAIN_BLOCK)
+    fused, plain = (statistics.median(times[k]) for k in (True, False))
+    return {"step_s": fused, "samples_per_s": B / fused, "plain_samples_per_s": B / plain}
 
 
-def train_flops(params: Params) -> int:
-    """FLOPs of one training step (forward + backward; AdamW's elementwise work is not counted)."""
+def train_flops(params: Params, plain: bool) -> int:
+    """FLOPs of one training step (forward + backward; AdamW's elementwise work is not counted);
+    ``plain``: with plain BatchNorm (the model's FLOPs)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     step, _ = train_setup(params)
-    step()
-    counter = FlopCounterMode(display=False)
-    with counter:
+    with plain_batchnorm() if plain else contextlib.nullcontext():
         step()
+        counter = FlopCounterMode(display=False)
+        with counter:
+            step()
     return int(counter.get_total_flops())
 
 
@@ -254,11 +272,15 @@ def main() -> None:
     )
     if oracle_s is not None:
         result["oracle_over_oneshot"] = 1000 * oracle_s / result["decision_ms"]
-    rate, step_s = train_throughput(params)
-    flops = train_flops(params)
+    tp = train_throughput(params)
+    step_s = tp["step_s"]
+    flops = train_flops(params, plain=True)
     mm = matmul_flops_per_s()
-    result["train_samples_per_s"] = rate
+    result["train_samples_per_s"] = tp["samples_per_s"]
+    result["train_samples_per_s_plain_bn"] = tp["plain_samples_per_s"]
+    result["train_fused_over_plain"] = tp["samples_per_s"] / tp["plain_samples_per_s"]
     result["train_step_gflop"] = flops / 1e9
+    result["train_step_gflop_executed"] = train_flops(params, plain=False) / 1e9
     result["train_gflop_per_s"] = flops / step_s / 1e9
     result["matmul_gflop_per_s"] = mm / 1e9
     result["train_top_ops"] = train_top_ops(params)

@@ -57,7 +57,11 @@ def deterministic(device: torch.device) -> Iterator[None]:
 
 
 def make_optimizer(net: MVPNet, cfg: TrainConfig) -> torch.optim.Optimizer:
-    """AdamW with two parameter groups: the mask backbone (``backbone_lr``) and the rest (``lr``)."""
+    """AdamW with two parameter groups: the mask backbone (``backbone_lr``) and the rest (``lr``).
+
+    torch's fused AdamW (one kernel over all parameters; on a CPU ~5x faster than the default
+    per-parameter loop, the same update up to float rounding) where the parameters' device has
+    it."""
     backbone = net.backbone_parameters()
     ids = {id(p) for p in backbone}
     rest = [p for p in net.parameters() if id(p) not in ids]
@@ -65,7 +69,8 @@ def make_optimizer(net: MVPNet, cfg: TrainConfig) -> torch.optim.Optimizer:
     if backbone:
         lr_b = cfg.lr if cfg.backbone_lr is None else cfg.backbone_lr
         groups.append({"params": backbone, "lr": lr_b})
-    return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    fused = all(p.device.type in ("cpu", "cuda") for p in net.parameters())
+    return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=fused)
 
 
 # --- metrics ---------------------------------------------------------------------------------
@@ -217,10 +222,17 @@ def train(
             f"{samples_path}/test: empty; raise samples.test_fraction so training can be evaluated"
         )
     device = resolve_device(cfg_train.device)
+    # decoded shards kept for the run (in this process): read once, not once per epoch
+    blocks: dict = {}
     train_ds = SamplesDataset(
-        samples_path, "train", shuffle=True, buffer=cfg_train.shuffle_buffer, seed=seed
+        samples_path,
+        "train",
+        shuffle=True,
+        buffer=cfg_train.shuffle_buffer,
+        seed=seed,
+        cache=blocks,
     )
-    test_ds = SamplesDataset(samples_path, "test", shuffle=False)
+    test_ds = SamplesDataset(samples_path, "test", shuffle=False, cache=blocks)
     train_dl = make_loader(train_ds, cfg_train.batch_size, cfg_train.num_workers)
     test_dl = make_loader(test_ds, cfg_train.batch_size, cfg_train.num_workers)
     live = Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None)
@@ -248,7 +260,10 @@ def train(
             )
         train_eval = evaluate_split(
             net,
-            make_loader(SamplesDataset(samples_path, "train", shuffle=False), cfg_train.batch_size),
+            make_loader(
+                SamplesDataset(samples_path, "train", shuffle=False, cache=blocks),
+                cfg_train.batch_size,
+            ),
             cfg_train.lambda_rot,
             device,
         )

@@ -90,7 +90,9 @@ def test_model_benchmark_counts_the_training_steps_flops():
                 "samples": p.samples.model_copy(update={"n_points": 64, "mask_size": 32}),
             }
         )
-        flops.append(mod.train_flops(p))
-    assert flops[0] > 0
-    assert flops[1] / flops[0] == pytest.approx(2.0, rel=0.05)
+        flops.append((mod.train_flops(p, plain=True), mod.train_flops(p, plain=False)))
+    assert flops[0][0] > 0
+    assert flops[1][0] / flops[0][0] == pytest.approx(2.0, rel=0.05)
+    # the fused step's executed FLOPs include its Gram products: never fewer than the model's
+    assert all(executed >= model for model, executed in flops)
     assert mod.matmul_flops_per_s() > 1e6

@@ -85,6 +85,45 @@ def test_reads_whole_shards(store, monkeypatch):
     assert len(calls) == 5 * len(loader_mod.MODEL_ARRAYS)
 
 
+def test_block_cache_reads_each_shard_once_and_changes_no_item(store, monkeypatch):
+    calls = []
+    real = loader_mod.zarr.open_group
+
+    class Spy:
+        def __init__(self, arr):
+            self.arr = arr
+
+        def __getitem__(self, key):
+            calls.append(key)
+            return self.arr[key]
+
+    def open_group(*a, **k):
+        g = real(*a, **k)
+        return {"train": {n: Spy(g["train"][n]) for n in loader_mod.MODEL_ARRAYS}}
+
+    def epochs(ds):
+        out = []
+        for e in range(3):
+            ds.set_epoch(e)
+            out.append([{k: v.clone() for k, v in b.items()} for b in make_loader(ds, 3)])
+        return out
+
+    plain = epochs(SamplesDataset(store, "train", shuffle=True, buffer=6, seed=3))
+    blocks: dict = {}
+    ds = SamplesDataset(store, "train", shuffle=True, buffer=6, seed=3, cache=blocks)
+    in_order = SamplesDataset(store, "train", shuffle=False, cache=blocks)
+    monkeypatch.setattr(loader_mod.zarr, "open_group", open_group)
+    cached = epochs(ds)
+    assert len(calls) == 5 * len(loader_mod.MODEL_ARRAYS)  # 5 shards, read in epoch 0 only
+    assert len(blocks) == 5
+    for ep_plain, ep_cached in zip(plain, cached, strict=True):
+        for a, b in zip(ep_plain, ep_cached, strict=True):
+            assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # a dataset in stored order shares the cache: no read at all
+    assert [int(b["index"]) for b in in_order] == list(range(20))
+    assert len(calls) == 5 * len(loader_mod.MODEL_ARRAYS)
+
+
 def test_workers_take_disjoint_shards(store):
     ds = SamplesDataset(store, "train", shuffle=True, buffer=4, seed=0)
     got = _indices(ds, num_workers=2)

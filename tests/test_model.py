@@ -233,3 +233,97 @@ def test_inference_copy_gives_the_eval_outputs(encoders):
     # the original keeps its BatchNorms (it may still be trained)
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.mask_encoder.modules())
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.mask_encoder.modules())
+
+
+def _grads(net, mask, points, cam_q):
+    net.zero_grad(set_to_none=True)
+    dt, dq = net(mask, points, cam_q)
+    (dt.square().sum() + (dq * torch.arange(1.0, 5.0)).sum()).backward()
+    return (dt, dq), {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize("encoders", sorted(ENCODER_SETS))
+def test_fused_training_batchnorm_is_plain_batchnorm_in_float64(encoders):
+    """The training-mode moment paths (pointnet2.linear_bn_train, grouped_moments, the max before
+    the affine) compute torch's Conv -> BatchNorm -> ReLU -> max: in float64 the outputs, every
+    parameter's gradient and the running statistics agree to rounding."""
+    import copy
+
+    from pipeline.model.pointnet2 import plain_batchnorm
+
+    torch.manual_seed(0)
+    net = build_model(ModelConfig(**TINY, point_encoders=encoders))
+    _randomise_bn(net, 3)  # negative BatchNorm weights: those channels pool their minimum
+    net = net.double().train()
+    ref = copy.deepcopy(net)
+    mask, points = (t.double() for t in _inputs(2))
+    out, grads = _grads(net, mask, points, CAM_Q.double())
+    with plain_batchnorm():
+        out_ref, grads_ref = _grads(ref, mask, points, CAM_Q.double())
+    for a, b in zip(out, out_ref, strict=True):
+        assert torch.allclose(a, b, atol=1e-10)
+    assert grads.keys() == grads_ref.keys()
+    for name, g in grads.items():
+        assert torch.allclose(g, grads_ref[name], atol=1e-9), name
+    for (name, a), b in zip(net.state_dict().items(), ref.state_dict().values(), strict=True):
+        assert torch.allclose(a.double(), b.double(), atol=1e-10), name
+
+
+def test_fused_training_batchnorm_is_as_accurate_as_torch_batchnorm():
+    """In float32, at the default model size on an object-like cloud, the fused paths' gradients
+    are as close to the float64 truth as torch's own BatchNorm's (the one-pass moments could
+    lose digits where a channel's mean dwarfs its spread; within 2x of torch's error, they do
+    not)."""
+    import copy
+
+    from pipeline.model.pointnet2 import plain_batchnorm
+
+    g = torch.Generator().manual_seed(0)
+    n = 8
+    mask = (torch.rand(n, 1, 96, 96, generator=g) > 0.8).float()
+    box = torch.tensor([0.06, 0.04, 0.03])
+    points = torch.rand(n, 1024, 3, generator=g) * box + torch.tensor([0.0, 0.0, 0.45])
+    cam_q = CAM_Q[:1].expand(n, 4)
+    torch.manual_seed(0)
+    net = build_model(ModelConfig()).train()
+    with plain_batchnorm():
+        _, truth = _grads(
+            copy.deepcopy(net).double(), mask.double(), points.double(), cam_q.double()
+        )
+        _, plain = _grads(copy.deepcopy(net), mask, points, cam_q)
+    _, fused = _grads(net, mask, points, cam_q)
+    for name, t in truth.items():
+        scale = t.abs().max()
+        err_fused = (fused[name].double() - t).abs().max() / scale
+        err_plain = (plain[name].double() - t).abs().max() / scale
+        assert err_fused <= 2 * err_plain + 1e-5, (name, float(err_fused), float(err_plain))
+
+
+@pytest.mark.parametrize("channels", [[3 + 6, 12], [3 + 6, 12, 10, 14], [3, 12, 16]])
+def test_fused_pool_grouped_gradients_match_the_grouped_tensor(channels):
+    import copy
+
+    from pipeline.model.pointnet2 import plain_batchnorm
+
+    g = torch.Generator().manual_seed(6)
+    mlp = shared_mlp(channels)
+    _randomise_bn(mlp, 4)
+    ref = copy.deepcopy(mlp)
+    xyz = torch.rand(2, 40, 3, generator=g).requires_grad_()
+    centres = gather_points(xyz.detach(), farthest_point_sample(xyz.detach(), 8))
+    c = channels[0] - 3
+    feats = torch.randn(2, 40, c, generator=g).requires_grad_() if c else None
+    nbr = ball_query(xyz.detach(), centres, 0.4, 6)
+    weights = torch.randn(2, 8, channels[-1], generator=g)
+    inputs = [xyz] + ([feats] if c else [])
+
+    def run(m):
+        y = m.pool_grouped(xyz, centres, 0.4, feats, nbr)
+        return y, torch.autograd.grad((y * weights).sum(), inputs + list(m.parameters()))
+
+    y, grads = run(mlp)
+    with plain_batchnorm():
+        y_ref, grads_ref = run(ref)
+    assert torch.allclose(y, y_ref, atol=1e-5)
+    for a, b in zip(grads, grads_ref, strict=True):
+        assert torch.allclose(a, b, atol=1e-4 * b.abs().max().clamp_min(1e-3))

@@ -99,10 +99,24 @@ class SamplesDataset(IterableDataset):
     Args:
         shuffle: permute shards per epoch and shuffle samples inside a buffer of ``buffer`` items.
         seed: the run's seed; the epoch (:meth:`set_epoch`) and worker id key the generators.
+        cache: a dict, owned by the caller, that keeps each shard's decoded block after its
+            first read (datasets of the same store and split may share one).  A store's samples
+            are one Zarr chunk each (``samples.chunk_size``), so reading a split costs one
+            decode per sample and array: about 2.5 ms a sample on a CPU, a sixth of a training
+            epoch at the default, which the cache pays once per run instead of once per epoch.
+            Same items, same order (the shuffle acts on shards and items, not on reads).  In a
+            loader worker process the cache lives only as long as the worker.
     """
 
     def __init__(
-        self, path: Path | str, split: str, *, shuffle: bool, buffer: int = 1024, seed: int = 0
+        self,
+        path: Path | str,
+        split: str,
+        *,
+        shuffle: bool,
+        buffer: int = 1024,
+        seed: int = 0,
+        cache: dict | None = None,
     ) -> None:
         super().__init__()
         if split not in SPLITS:
@@ -111,6 +125,7 @@ class SamplesDataset(IterableDataset):
         self.path, self.split = Path(path), split
         self.shuffle, self.buffer, self.seed = shuffle, max(1, buffer), seed
         self.epoch = 0
+        self.cache = cache
 
     def __len__(self) -> int:
         return self.info.sizes[self.split]
@@ -129,18 +144,32 @@ class SamplesDataset(IterableDataset):
             return shards, 0
         return shards[w.id :: w.num_workers], w.id + 1
 
+    def _block(self, arrays: dict, s0: int, s1: int) -> dict[str, torch.Tensor]:
+        """Rows s0:s1 of the split as the model's tensors (one read per shard)."""
+        key = (str(self.path), self.split, s0, s1)
+        if self.cache is not None and key in self.cache:
+            return self.cache[key]
+        block = {n: np.asarray(a[s0:s1]) for n, a in arrays.items()}
+        rel = object_in_camera(block["cam_pose"], block["obj_pose"]).astype(np.float32)
+        out = {
+            "mask": torch.from_numpy(block["mask"].astype(np.float32)).unsqueeze(1),
+            "points": torch.from_numpy(block["points"].astype(np.float32, copy=False)),
+            "delta_t": torch.from_numpy(block["delta_t"].astype(np.float32, copy=False)),
+            "delta_q": torch.from_numpy(block["delta_q"].astype(np.float32, copy=False)),
+            "cam_q": torch.from_numpy(block["cam_pose"][:, 3:].astype(np.float32)),
+            "obj_rel": torch.from_numpy(rel),
+        }
+        if self.cache is not None:
+            self.cache[key] = out
+        return out
+
     def _read(self, shards: list[tuple[int, int]]) -> Iterator[dict[str, torch.Tensor]]:
         grp = zarr.open_group(self.path, mode="r")[self.split]
         arrays = {n: grp[n] for n in MODEL_ARRAYS}
         for s0, s1 in shards:
-            block = {n: np.asarray(a[s0:s1]) for n, a in arrays.items()}  # one read per shard
-            mask = torch.from_numpy(block["mask"].astype(np.float32)).unsqueeze(1)
-            points = torch.from_numpy(block["points"].astype(np.float32, copy=False))
-            dt = torch.from_numpy(block["delta_t"].astype(np.float32, copy=False))
-            dq = torch.from_numpy(block["delta_q"].astype(np.float32, copy=False))
-            cam_q = torch.from_numpy(block["cam_pose"][:, 3:].astype(np.float32))
-            rel = object_in_camera(block["cam_pose"], block["obj_pose"]).astype(np.float32)
-            obj_rel = torch.from_numpy(rel)
+            b = self._block(arrays, s0, s1)
+            mask, points, dt, dq = b["mask"], b["points"], b["delta_t"], b["delta_q"]
+            cam_q, obj_rel = b["cam_q"], b["obj_rel"]
             for i in range(s1 - s0):
                 yield {
                     "mask": mask[i],

@@ -71,10 +71,14 @@ class MaskEncoder(nn.Module):
         self.backbone = ResNet18(in_channels=1, base_width=cfg.mask_base_width)
         if cfg.backbone_checkpoint:
             load_backbone(self.backbone, cfg.backbone_checkpoint)
+        # channels-last weights and inputs: torch's convolutions train ~15 % faster so on a CPU
+        # (and cuDNN's support it); a checkpoint's values do not depend on the layout
+        self.backbone.to(memory_format=torch.channels_last)
         self.proj = nn.Linear(self.backbone.out_channels, cfg.width)
         self.width = cfg.width
 
     def forward(self, mask: torch.Tensor) -> torch.Tensor:
+        mask = mask.contiguous(memory_format=torch.channels_last)  # as the weights (__init__)
         f = self.backbone.features(mask)  # (B, 8w, h, w)
         B, C, h, w = f.shape
         tokens = self.proj(f.flatten(2).transpose(1, 2))  # (B, h*w, width)
@@ -214,16 +218,19 @@ class MVPNet(nn.Module):
             centroid = points.mean(dim=1)  # (B, 3) camera frame, metres
             xyz = (points - centroid.unsqueeze(1)) / POINT_SCALE_M  # (B, P, 3) shape-relative
             # one FPS plan per distinct levels; encoders on the same plan share ball queries
-            plans: dict[tuple, list[torch.Tensor]] = {}
+            plans: dict[tuple[int, ...], list[torch.Tensor]] = {}
             cache: dict = {}
             for enc in self.point_encoders:
                 stages = getattr(enc, "stages", None)
                 if stages is None:  # DP3-style MLP: no sampling
                     groups.append(enc(xyz))  # (B, 1, width)
                     continue
-                if stages not in plans:
-                    plans[stages] = sampling_plan(xyz, stages)
-                groups.append(enc(xyz, plans[stages], cache))  # (B, T_i, width)
+                # the plan depends on the levels' centroid counts only (not on their radii or
+                # widths): PointNeXt and PointNet++ share it, and so their ball queries
+                key = tuple(st.npoint for st in stages)
+                if key not in plans:
+                    plans[key] = sampling_plan(xyz, stages)
+                groups.append(enc(xyz, plans[key], cache))  # (B, T_i, width)
             groups.append(self.centroid_token(centroid).unsqueeze(1))  # (B, 1, width)
         if self.pose_token is not None:
             axes = R[..., :, :2].transpose(-1, -2).reshape(-1, 6)  # camera x, y in the frame

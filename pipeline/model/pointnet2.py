@@ -11,6 +11,8 @@ Coordinates entering the encoders are centred on the cloud centroid and divided 
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -174,6 +176,130 @@ def _linear_bn(
     return w * scale.unsqueeze(1), shift, True
 
 
+def _momentum(bn: nn.modules.batchnorm._BatchNorm) -> float:
+    """The running-statistics momentum of one training-mode forward, as ``_BatchNorm.forward``
+    (which also counts the batch)."""
+    bn.num_batches_tracked.add_(1)
+    if bn.momentum is None:  # cumulative moving average
+        return 1.0 / float(bn.num_batches_tracked)
+    return bn.momentum
+
+
+#: the training-mode moment paths below (``False``: plain Conv -> BatchNorm, the reference that
+#: tests and ``benchmarks/model.py`` compare them against; see :func:`plain_batchnorm`)
+FUSED_TRAINING = True
+
+
+@contextlib.contextmanager
+def plain_batchnorm() -> Iterator[None]:
+    """Train with torch's own BatchNorm over every row (the reference) for the duration."""
+    global FUSED_TRAINING
+    before, FUSED_TRAINING = FUSED_TRAINING, False
+    try:
+        yield
+    finally:
+        FUSED_TRAINING = before
+
+
+def _fusable(bn: nn.Module | None) -> bool:
+    """A training-mode BatchNorm whose batch statistics the moment paths below can take over."""
+    return (
+        FUSED_TRAINING
+        and isinstance(bn, nn.modules.batchnorm._BatchNorm)
+        and bn.training
+        and bn.affine
+        and bn.track_running_stats
+        and bn.running_mean is not None
+    )
+
+
+def _widens(conv: nn.Module) -> bool:
+    """``conv`` has at most as many inputs as outputs: its input's (C_in x C_in) Gram matrix, the
+    cost of :func:`linear_bn_train`, is then no dearer than the layer itself."""
+    return conv.in_channels <= conv.out_channels
+
+
+def bn_affine_from_moments(
+    bn: nn.modules.batchnorm._BatchNorm,
+    mean: torch.Tensor,
+    ex2: torch.Tensor,
+    rows: int,
+    sign: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Training-mode BatchNorm as a per-channel affine ``y -> a * y + c`` from the batch's first
+    and second moments (``mean`` = E[y], ``ex2`` = E[y²] over ``rows`` rows, float64), and the
+    running statistics updated as ``_BatchNorm`` does (unbiased variance).  Differentiable in
+    ``mean`` and ``ex2``: the gradient through the batch statistics is BatchNorm's.
+
+    ``sign`` (C',) of ±1: the moments are those of ``sign * y`` (a layer whose weight rows were
+    flipped); the affine returned is for ``sign * y`` (scale ``weight * sign / std``) and the
+    running mean is ``y``'s."""
+    var = (ex2 - mean * mean).clamp_min(0.0)  # biased, as BatchNorm normalises with
+    weight = bn.weight.double() if sign is None else bn.weight.double() * sign.double()
+    a = weight * torch.rsqrt(var + bn.eps)
+    c = bn.bias.double() - a * mean
+    with torch.no_grad():
+        m = _momentum(bn)
+        unbiased = var * (rows / max(rows - 1, 1))
+        true_mean = mean if sign is None else mean * sign.double()
+        bn.running_mean.mul_(1 - m).add_(m * true_mean.to(bn.running_mean))
+        bn.running_var.mul_(1 - m).add_(m * unbiased.to(bn.running_var))
+    return a.to(bn.weight), c.to(bn.weight)
+
+
+def linear_moments(x: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """E[y] and E[y²] per channel (float64) of ``y = x @ w.T`` over every row of x (..., C),
+    from x's mean and Gram matrix (E[y] = W E[x], E[y²]_c = w_c^T E[x x^T] w_c), and the row
+    count: y itself is never formed."""
+    rows = x.reshape(-1, x.shape[-1])
+    n = rows.shape[0]
+    mean_x = rows.sum(0).double() / n  # (C,); a sum: its backward broadcasts, no (n, C) divide
+    gram = (rows.transpose(0, 1) @ rows).double() / n  # (C, C)
+    wd = w.double()
+    return wd @ mean_x, ((wd @ gram) * wd).sum(-1), n
+
+
+def linear_bn_train(
+    x: torch.Tensor, w: torch.Tensor, bn: nn.modules.batchnorm._BatchNorm
+) -> torch.Tensor:
+    """``batch_norm(x @ w.T)`` in training mode as one linear with the normalisation folded in.
+
+    x: (..., C) channels-last; w: (C', C).  The batch statistics come from
+    :func:`linear_moments`, so the (..., C') pre-normalisation tensor is never formed and then
+    normalised: one (C x C) Gram product replaces BatchNorm's passes over the rows, which are
+    memory-bound on a CPU (docs/architecture.md, "Training speed").  Same values and gradients as
+    ``Conv -> BatchNorm`` up to float rounding (tests/test_model.py)."""
+    a, c = bn_affine_from_moments(bn, *linear_moments(x, w))
+    return nn.functional.linear(x, w * a.unsqueeze(1), c)
+
+
+def grouped_moments(
+    per_point: torch.Tensor, offset: torch.Tensor, nbr: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """E[y] and E[y²] per channel (float64) of the grouped ``y = per_point[nbr] + offset`` over
+    every (b, s, k), and the gathered ``per_point[nbr]`` (B, S, K, C').
+
+    per_point: (B, N, C'); offset: (B, S, C'); nbr: (B, S, K).  With Q = Σ_k per_point[nbr] and
+    n_j the times point j is gathered, Σ y = Σ Q + K Σ offset and
+    Σ y² = Σ_j n_j per_point_j² + 2 Σ offset·Q + K Σ offset², so the offset is never broadcast
+    over K."""
+    B, N, _ = per_point.shape
+    K = nbr.shape[-1]
+    rows = nbr.numel()
+    gathered = gather_points(per_point, nbr)  # (B, S, K, C')
+    q = gathered.sum(2)  # (B, S, C')
+    flat = nbr.reshape(B, -1) + N * torch.arange(B, device=nbr.device).unsqueeze(1)
+    counts = torch.bincount(flat.reshape(-1), minlength=B * N).view(B, N, 1)
+    f64 = torch.float64
+    s1 = q.sum((0, 1), dtype=f64) + K * offset.sum((0, 1), dtype=f64)
+    s2 = (
+        (per_point.square() * counts).sum((0, 1), dtype=f64)  # Σ_j n_j per_point_j²
+        + 2 * (offset * q).sum((0, 1), dtype=f64)
+        + K * offset.square().sum((0, 1), dtype=f64)
+    )
+    return s1 / rows, s2 / rows, gathered
+
+
 class PointwiseMLP(nn.Sequential):
     """1x1 convolutions + BatchNorm (+ ReLU), evaluated channels-last.
 
@@ -182,7 +308,9 @@ class PointwiseMLP(nn.Sequential):
     (..., C) and applies each 1x1 convolution as a matrix product over the last dimension, with an
     eval-mode BatchNorm folded into it: on a CPU at batch 1 that is several times faster than
     torch's 1x1 convolutions, and a max-pool over a ball's K neighbours then reduces a non-inner
-    dimension, which vectorises.
+    dimension, which vectorises.  In training, a BatchNorm's batch statistics come from its
+    input's moments and its normalisation is folded into the convolution as well
+    (:func:`linear_bn_train`, :func:`grouped_moments`).
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (..., C_in) -> (..., C_out)
@@ -203,7 +331,8 @@ class PointwiseMLP(nn.Sequential):
         once per centre for the ``- centre`` term) and the result gathered, instead of once per
         (centre, neighbour) pair.  In eval mode a single Conv-BN-ReLU layer pools before its
         per-centre offset and ReLU (both monotone per channel), so no (S, K, C') tensor but the
-        gathered one is ever formed.
+        gathered one is ever formed; in training it does so too, with BatchNorm's batch
+        statistics from :func:`grouped_moments` (:meth:`_pool_grouped_train`).
         """
         mods = list(self)
         bn = (
@@ -212,6 +341,13 @@ class PointwiseMLP(nn.Sequential):
             else None
         )
         w, b, folded = _linear_bn(mods[0], bn, self.training)
+        train_path = self._train_path(mods)
+        sign = None
+        if train_path and len(mods) == 3:
+            # one layer: flip the rows of channels whose BatchNorm weight is negative, so that
+            # a single max over K is each channel's extreme (_pool_grouped_train)
+            sign = torch.where(bn.weight.detach() < 0, -1.0, 1.0).to(w)
+            w = w * sign.unsqueeze(1)
         w_xyz = w[:, :3] / radius  # (C', 3)
         per_point = nn.functional.linear(xyz, w_xyz)  # (B, N, C')
         if feats is not None:
@@ -219,12 +355,66 @@ class PointwiseMLP(nn.Sequential):
         offset = -nn.functional.linear(centres, w_xyz)  # (B, S, C'): - W c / r (+ bias)
         if b is not None:
             offset = offset + b
+        if train_path:
+            return self._pool_grouped_train(mods, per_point, offset, nbr, sign)
         rest = 2 if folded else 1
         if folded and len(mods) == rest + 1 and isinstance(mods[rest], nn.ReLU):
             pooled = gather_points(per_point, nbr).amax(dim=2)  # (B, S, C')
             return torch.relu(pooled + offset)
         y = gather_points(per_point, nbr) + offset.unsqueeze(2)  # (B, S, K, C')
         return self._run(y, rest).amax(dim=2)
+
+    def _train_path(self, mods: list[nn.Module]) -> bool:
+        """Training, and the modules are Conv-BN-ReLU triples (what :func:`shared_mlp` builds)."""
+        if not self.training or not mods or len(mods) % 3:
+            return False
+        return all(
+            isinstance(mods[i], nn.Conv1d | nn.Conv2d)
+            and mods[i].bias is None
+            and (i == 0 or _widens(mods[i]))
+            and _fusable(mods[i + 1])
+            and isinstance(mods[i + 2], nn.ReLU)
+            for i in range(0, len(mods), 3)
+        )
+
+    def _pool_grouped_train(
+        self,
+        mods: list[nn.Module],
+        per_point: torch.Tensor,
+        offset: torch.Tensor,
+        nbr: torch.Tensor,
+        sign: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """:meth:`pool_grouped` in training: the same function, fewer passes over (B, S, K, C).
+
+        Layer 1's batch statistics come from :func:`grouped_moments`, its normalisation is an
+        affine ``a y + c``.  With one layer (``sign``: its weight rows were flipped where the
+        BatchNorm weight is negative, so ``a > 0``), the max over K is taken before the affine
+        and ReLU (both monotone) and gathered again at (B, S, C') with its gradient, so the
+        grouped tensor is only read.  With more, the affine is applied before the gather's
+        per-centre offset, the middle layers go through :func:`linear_bn_train`, and the last
+        pools before its shift and ReLU."""
+        mean, ex2, gathered = grouped_moments(per_point, offset, nbr)
+        a, c = bn_affine_from_moments(mods[1], mean, ex2, nbr.numel(), sign)
+        if sign is not None:
+            with torch.no_grad():
+                k = gathered.detach().max(dim=2).indices  # (B, S, C')
+                src = torch.gather(nbr, 2, k)  # (B, S, C') the point each channel pools
+            ext = torch.gather(per_point, 1, src)  # (B, S, C'), gradient to those points only
+            return torch.relu(a * (ext + offset) + c)
+        # layer 1 normalised, a * (per_point[nbr] + offset) + c, in one pass over (B, S, K, C')
+        y = torch.relu_(torch.addcmul((a * offset + c).unsqueeze(2), gathered, a))
+        last = len(mods) - 3
+        for i in range(3, last, 3):
+            y = torch.relu_(linear_bn_train(y, mods[i].weight.flatten(1), mods[i + 1]))
+        # the last layer: rows flipped where the BatchNorm weight is negative, so that the max
+        # over K comes before the affine and ReLU (the affine then scales by |weight| / std)
+        bn = mods[last + 1]
+        sign = torch.where(bn.weight.detach() < 0, -1.0, 1.0).to(y)
+        w = mods[last].weight.flatten(1) * sign.unsqueeze(1)
+        a, c = bn_affine_from_moments(bn, *linear_moments(y, w), sign)
+        u = nn.functional.linear(y, w)  # (B, S, K, C'), flipped
+        return torch.relu(a * u.max(dim=2).values + c)  # (B, S, C')
 
     def _run(self, x: torch.Tensor, start: int) -> torch.Tensor:
         mods = list(self)
@@ -234,6 +424,11 @@ class PointwiseMLP(nn.Sequential):
             if isinstance(m, nn.Conv1d | nn.Conv2d):
                 nxt = mods[i + 1] if i + 1 < len(mods) else None
                 bn = nxt if isinstance(nxt, nn.modules.batchnorm._BatchNorm) else None
+                # the Gram product costs C_in / C_out of the layer's: only where it widens
+                if self.training and m.bias is None and _fusable(bn) and _widens(m):
+                    x = linear_bn_train(x, m.weight.flatten(1), bn)
+                    i += 2
+                    continue
                 w, b, folded = _linear_bn(m, bn, self.training)
                 x = nn.functional.linear(x, w, b)
                 i += 2 if folded else 1

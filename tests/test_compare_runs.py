@@ -88,3 +88,16 @@ def test_the_script_prints_the_paired_table(setup, tmp_path, monkeypatch, capsys
         f"| antipodal | similar | {d['sr5'].diff:+.1f} [{d['sr5'].low:+.1f}, {d['sr5'].high:+.1f}] "
         f"| {d['sr1'].diff:+.1f} [{d['sr1'].low:+.1f}, {d['sr1'].high:+.1f}] | {n} |"
     ]
+
+
+def test_the_script_refuses_runs_without_per_trial_counts(setup, tmp_path, monkeypatch):  # noqa: F811
+    """A run from before per-trial counts pairs nothing: one clear error, not an empty table."""
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    ma, _, _, _ = _runs(p, 1)
+    old = {k: v for k, v in finite(ma).items() if k != "per_trial"}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    (tmp_path / "new.json").write_text(json.dumps(finite(ma)))
+    argv = ["compare_runs", str(tmp_path / "old.json"), str(tmp_path / "new.json")]
+    monkeypatch.setattr("sys.argv", argv)
+    with pytest.raises(MvpError, match="old.json without any"):
+        compare_runs.main()

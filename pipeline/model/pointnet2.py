@@ -391,9 +391,9 @@ class PointwiseMLP(nn.Sequential):
         affine ``a y + c``.  With one layer (``sign``: its weight rows were flipped where the
         BatchNorm weight is negative, so ``a > 0``), the max over K is taken before the affine
         and ReLU (both monotone) and gathered again at (B, S, C') with its gradient, so the
-        grouped tensor is only read.  With more, the affine is applied before the gather's
-        per-centre offset, the middle layers go through :func:`linear_bn_train`, and the last
-        pools before its shift and ReLU."""
+        grouped tensor is only read.  With more, the affine and the per-centre offset are one
+        pass over the gathered tensor, the middle layers go through :func:`linear_bn_train`, and
+        the last pools before its shift and ReLU."""
         mean, ex2, gathered = grouped_moments(per_point, offset, nbr)
         a, c = bn_affine_from_moments(mods[1], mean, ex2, nbr.numel(), sign)
         if sign is not None:

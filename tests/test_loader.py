@@ -62,7 +62,8 @@ def test_shuffle_covers_each_sample_once_seeded_per_epoch(store):
     assert _indices(other) != e0
 
 
-def test_reads_whole_shards(store, monkeypatch):
+def _spy_reads(monkeypatch) -> list:
+    """From now on, record every slice the loader reads from the store's train arrays."""
     calls = []
     real = loader_mod.zarr.open_group
 
@@ -78,29 +79,19 @@ def test_reads_whole_shards(store, monkeypatch):
         g = real(*a, **k)
         return {"train": {n: Spy(g["train"][n]) for n in loader_mod.MODEL_ARRAYS}}
 
-    ds = SamplesDataset(store, "train", shuffle=True, buffer=4)
     monkeypatch.setattr(loader_mod.zarr, "open_group", open_group)
+    return calls
+
+
+def test_reads_whole_shards(store, monkeypatch):
+    ds = SamplesDataset(store, "train", shuffle=True, buffer=4)
+    calls = _spy_reads(monkeypatch)
     list(iter(ds))
     assert sorted({(k.start, k.stop) for k in calls}) == shard_ranges(20, 4)
     assert len(calls) == 5 * len(loader_mod.MODEL_ARRAYS)
 
 
 def test_block_cache_reads_each_shard_once_and_changes_no_item(store, monkeypatch):
-    calls = []
-    real = loader_mod.zarr.open_group
-
-    class Spy:
-        def __init__(self, arr):
-            self.arr = arr
-
-        def __getitem__(self, key):
-            calls.append(key)
-            return self.arr[key]
-
-    def open_group(*a, **k):
-        g = real(*a, **k)
-        return {"train": {n: Spy(g["train"][n]) for n in loader_mod.MODEL_ARRAYS}}
-
     def epochs(ds):
         out = []
         for e in range(3):
@@ -112,7 +103,7 @@ def test_block_cache_reads_each_shard_once_and_changes_no_item(store, monkeypatc
     blocks: dict = {}
     ds = SamplesDataset(store, "train", shuffle=True, buffer=6, seed=3, cache=blocks)
     in_order = SamplesDataset(store, "train", shuffle=False, cache=blocks)
-    monkeypatch.setattr(loader_mod.zarr, "open_group", open_group)
+    calls = _spy_reads(monkeypatch)
     cached = epochs(ds)
     assert len(calls) == 5 * len(loader_mod.MODEL_ARRAYS)  # 5 shards, read in epoch 0 only
     assert len(blocks) == 5

@@ -251,11 +251,12 @@ def train_top_ops(params: Params, k: int = 6) -> list[dict]:
 
 def main() -> None:
     params = Params()
-    net = build_model(params.model).eval().for_inference()  # what load_model gives the pipeline
+    trained = build_model(params.model)
+    net = trained.eval().for_inference()  # what load_model gives the pipeline
     result: dict = {
         "device": "cpu",
         "torch_threads": torch.get_num_threads(),
-        "parameters": count_parameters(net),
+        "parameters": count_parameters(trained),  # the inference copy has its BatchNorms folded
     }
     try:
         oracle_s, info, (mask, depth, K) = oracle(params)

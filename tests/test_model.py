@@ -18,6 +18,7 @@ from pipeline.model.mvpnet import (
 from pipeline.model.pointnet2 import (
     ball_query,
     ball_query_naive,
+    ball_query_torch,
     farthest_point_sample,
     farthest_point_sample_naive,
     farthest_point_sample_torch,
@@ -138,20 +139,43 @@ def test_fps_picks_spread_points_first():
     assert farthest_point_sample(xyz, 3).tolist() == [[0, 2, 3]]
 
 
+@pytest.mark.parametrize("query", [ball_query, ball_query_torch])
 @pytest.mark.parametrize("radius", [0.15, 0.3, 2.0])
-def test_ball_query_fast_agrees_with_naive(radius):
+def test_ball_query_fast_agrees_with_naive(query, radius):
     g = torch.Generator().manual_seed(2)
     xyz = torch.rand(2, 50, 3, generator=g)
     centres = gather_points(xyz, farthest_point_sample(xyz, 7))
-    fast = ball_query(xyz, centres, radius, 8)
+    fast = query(xyz, centres, radius, 8)
     assert torch.equal(fast, ball_query_naive(xyz, centres, radius, 8))
 
 
-def test_ball_query_pads_with_first_neighbour_and_handles_k_above_n():
+@pytest.mark.parametrize("query", [ball_query, ball_query_torch])
+def test_ball_query_pads_with_first_neighbour_and_handles_k_above_n(query):
     xyz = torch.tensor([[[0.0, 0, 0], [5.0, 0, 0], [0.05, 0, 0]]])
-    idx = ball_query(xyz, xyz[:, :1], 0.1, 5)
+    idx = query(xyz, xyz[:, :1], 0.1, 5)
     assert idx.tolist() == [[[0, 2, 0, 0, 0]]]
     assert torch.equal(idx, ball_query_naive(xyz, xyz[:, :1], 0.1, 5))
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_ball_query_kernel_is_exact_on_the_sphere_and_thread_independent(threads):
+    """Points on a grid whose spacing puts many of them at (or a rounding away from) the radius:
+    the CPU kernel decides each as the float64 reference does, whatever the thread count and
+    batch size (one decision's batch of 1 runs serial, a training batch in parallel)."""
+    g = torch.Generator().manual_seed(5)
+    grid = torch.stack(torch.meshgrid(*[torch.arange(-4, 5) * 0.05] * 3, indexing="ij"), -1)
+    cloud = grid.reshape(-1, 3)[torch.randperm(729, generator=g)]  # index order shuffled
+    xyz = torch.stack([cloud, cloud.flip(0), cloud * 1.5])  # (3, 729, 3)
+    centres = xyz[:, :40]
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for radius in (0.1, 0.15, 0.2):
+            want = ball_query_naive(xyz, centres, radius, 20)
+            assert torch.equal(ball_query(xyz, centres, radius, 20), want)
+            assert torch.equal(ball_query(xyz[1:2], centres[1:2], radius, 20), want[1:2])
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_sine_embedding_distinguishes_cells():
@@ -230,9 +254,12 @@ def test_inference_copy_gives_the_eval_outputs(encoders):
     with torch.no_grad():
         for a, b in zip(fast(mask, points, CAM_Q), net(mask, points, CAM_Q), strict=True):
             assert torch.allclose(a, b, atol=1e-5)
-    # the original keeps its BatchNorms (it may still be trained)
-    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.mask_encoder.modules())
-    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.mask_encoder.modules())
+    # the original keeps its BatchNorms (it may still be trained); the copy has none left, in
+    # the mask ResNet or the point encoders' MLPs
+    bn = torch.nn.modules.batchnorm._BatchNorm
+    assert any(isinstance(m, bn) for m in net.mask_encoder.modules())
+    assert any(isinstance(m, bn) for m in net.point_encoders.modules())
+    assert not any(isinstance(m, bn) for m in fast.modules())
 
 
 def _grads(net, mask, points, cam_q):

@@ -23,7 +23,7 @@ from torch import nn
 
 from pipeline.config import ModelConfig
 from pipeline.model.frames import START_QUAT, frame_rotation, from_frame
-from pipeline.model.pointnet2 import POINT_SCALE_M, sampling_plan
+from pipeline.model.pointnet2 import POINT_SCALE_M, fuse_pointwise_bn, sampling_plan
 from pipeline.model.registry import ENCODER_SETS, ONE_TOKEN, POINT_ENCODERS
 from pipeline.model.resnet import ResNet18, fuse_resnet_bn, load_backbone
 
@@ -71,19 +71,25 @@ class MaskEncoder(nn.Module):
         self.backbone = ResNet18(in_channels=1, base_width=cfg.mask_base_width)
         if cfg.backbone_checkpoint:
             load_backbone(self.backbone, cfg.backbone_checkpoint)
-        # channels-last weights and inputs: torch's convolutions train ~15 % faster so on a CPU
-        # (and cuDNN's support it); a checkpoint's values do not depend on the layout
-        self.backbone.to(memory_format=torch.channels_last)
+        # trained in the default (channels-first) layout: oneDNN's channels-last convolution
+        # backward on an AVX2 CPU gave run-to-run different weight gradients for small layers
+        # and corrupted the heap (docs/architecture.md, "Training speed"); the inference copy
+        # (MVPNet.for_inference) runs channels-last, forward only
+        self.channels_last = False
         self.proj = nn.Linear(self.backbone.out_channels, cfg.width)
         self.width = cfg.width
+        self._pos: tuple | None = None  # (shape key, sine embedding), not a parameter
 
     def forward(self, mask: torch.Tensor) -> torch.Tensor:
-        mask = mask.contiguous(memory_format=torch.channels_last)  # as the weights (__init__)
+        if self.channels_last:  # as the weights (MVPNet.for_inference)
+            mask = mask.contiguous(memory_format=torch.channels_last)
         f = self.backbone.features(mask)  # (B, 8w, h, w)
         B, C, h, w = f.shape
         tokens = self.proj(f.flatten(2).transpose(1, 2))  # (B, h*w, width)
-        pos = sine_embedding_2d(h, w, self.width).to(tokens)  # (h*w, width)
-        return tokens + pos  # (B, h*w, width)
+        key = (h, w, tokens.dtype, tokens.device)
+        if self._pos is None or self._pos[0] != key:  # a constant of the feature map's shape
+            self._pos = (key, sine_embedding_2d(h, w, self.width).to(tokens))  # (h*w, width)
+        return tokens + self._pos[1]  # (B, h*w, width)
 
 
 class MLP(nn.Module):
@@ -174,15 +180,17 @@ class MVPNet(nn.Module):
             last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, *q0]))
 
     def for_inference(self) -> MVPNet:
-        """An eval-mode copy for CPU decisions: the mask ResNet's BatchNorms folded into its
-        convolutions (``torch.nn.utils.fusion.fuse_conv_bn_eval``) and its weights channels-last,
+        """An eval-mode copy for CPU decisions: every BatchNorm folded into the convolution before
+        it (``torch.nn.utils.fusion.fuse_conv_bn_eval``; the point encoders' by
+        :func:`~pipeline.model.pointnet2.fuse_pointwise_bn`), the mask ResNet's weights channels-last,
         where torch's CPU convolutions are faster at batch 1.  Same outputs up to float rounding
         (tests/test_model.py); ``self`` is left as it is.  Not for training (no BatchNorm left)."""
-        net = copy.deepcopy(self).eval()
+        net = fuse_pointwise_bn(copy.deepcopy(self).eval())
         if net.mask_encoder is not None:
             net.mask_encoder.backbone = fuse_resnet_bn(net.mask_encoder.backbone).to(
                 memory_format=torch.channels_last
             )
+            net.mask_encoder.channels_last = True
         return net
 
     def backbone_parameters(self) -> list[nn.Parameter]:

@@ -1,9 +1,10 @@
-"""PointNet++ set abstraction (Qi et al. 2017) in pure PyTorch, no custom ops (paper §III-C1).
+"""PointNet++ set abstraction (Qi et al. 2017) in PyTorch, no custom ops (paper §III-C1).
 
 The building blocks (farthest point sampling, ball query, grouping) are shared with
 :mod:`pipeline.model.pointnext` and with preprocessing (:mod:`pipeline.inference`).  Each fast,
 batched op has a naive loop reference beside it (``*_naive``), and ``tests/test_model.py`` checks
-that they agree, as pytorch3d does for ``sample_farthest_points``.
+that they agree, as pytorch3d does for ``sample_farthest_points``.  On a CPU, FPS is
+fpsample's C++ and the ball query a numba kernel (both index computations, never differentiated).
 
 Coordinates entering the encoders are centred on the cloud centroid and divided by
 ``POINT_SCALE_M`` (done in :mod:`pipeline.model.mvpnet`), so radii here are in those units.
@@ -15,6 +16,7 @@ import contextlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 from torch import nn
@@ -84,8 +86,71 @@ def ball_query(xyz: torch.Tensor, centres: torch.Tensor, radius: float, k: int) 
 
     xyz: (B, N, 3); centres: (B, S, 3).  Returns (B, S, k) int64.  Slots beyond the points found
     repeat the first one found; a centre with no neighbour (never the case when centres are a
-    subset of xyz) gets index 0.
-    """
+    subset of xyz) gets index 0.  In the ball: squared distance < radius², the differences and
+    their squares in float64 (exact for float32 inputs, as :func:`ball_query_naive`).
+
+    On a CPU a numba kernel scans each centre's points and stops at the k-th found: at batch 1
+    (a decision) 5-20x faster than the dense (S, N) form of :func:`ball_query_torch`, which is
+    the GPU path; it uses torch's intra-op thread count, so a decision pinned to one thread
+    (:func:`pipeline.inference.forward_one`) stays on one core."""
+    if xyz.device.type != "cpu":
+        return ball_query_torch(xyz, centres, radius, k)
+    B, S = centres.shape[:2]
+    out = np.empty((B, S, k), dtype=np.int64)
+    if B * S == 0 or k == 0:
+        return torch.from_numpy(out)
+    x = np.ascontiguousarray(xyz.detach().to(torch.float32).numpy())
+    c = np.ascontiguousarray(centres.detach().to(torch.float32).numpy())
+    r2 = float(radius) * float(radius)
+    threads = min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)
+    if threads > 1 and B > 1:
+        numba.set_num_threads(threads)
+        _ball_query_parallel(x, c, r2, out, threads)
+    else:
+        _ball_query_rows(x, c, r2, out, 0, B * S)
+    return torch.from_numpy(out)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ball_query_rows(xyz, centres, r2, out, start, stop):  # pragma: no cover (compiled)
+    """:func:`ball_query` for the flat (b, s) rows ``start``..``stop - 1`` of ``out`` (B, S, K)."""
+    S, K, N = centres.shape[1], out.shape[2], xyz.shape[1]
+    for t in range(start, stop):
+        b, s = t // S, t % S
+        cx = np.float64(centres[b, s, 0])
+        cy = np.float64(centres[b, s, 1])
+        cz = np.float64(centres[b, s, 2])
+        n = 0
+        for j in range(N):
+            dx = np.float64(xyz[b, j, 0]) - cx
+            dy = np.float64(xyz[b, j, 1]) - cy
+            dz = np.float64(xyz[b, j, 2]) - cz
+            if dx * dx + dy * dy + dz * dz < r2:
+                out[b, s, n] = j
+                n += 1
+                if n == K:
+                    break
+        first = out[b, s, 0] if n > 0 else 0
+        for i in range(n, K):
+            out[b, s, i] = first
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _ball_query_parallel(xyz, centres, r2, out, chunks):  # pragma: no cover (compiled)
+    """:func:`_ball_query_rows` over every row in ``chunks`` chunks, one per thread."""
+    rows = centres.shape[0] * centres.shape[1]
+    for c in numba.prange(chunks):
+        _ball_query_rows(xyz, centres, r2, out, rows * c // chunks, rows * (c + 1) // chunks)
+
+
+@torch.no_grad()
+def ball_query_torch(
+    xyz: torch.Tensor, centres: torch.Tensor, radius: float, k: int
+) -> torch.Tensor:
+    """:func:`ball_query` as dense tensor ops over (B, S, N), for any device (the GPU path).
+
+    The in-ball test goes through ``torch.cdist``, whose matrix-product form can decide a point
+    lying within float32 rounding of the sphere differently from the CPU kernel."""
     B, S = centres.shape[:2]
     N = xyz.shape[1]
     within = torch.cdist(centres, xyz).square() < radius * radius  # (B, S, N)
@@ -358,7 +423,9 @@ class PointwiseMLP(nn.Sequential):
         if train_path:
             return self._pool_grouped_train(mods, per_point, offset, nbr, sign)
         rest = 2 if folded else 1
-        if folded and len(mods) == rest + 1 and isinstance(mods[rest], nn.ReLU):
+        if (folded or bn is None) and len(mods) == rest + 1 and isinstance(mods[rest], nn.ReLU):
+            # one affine layer and a ReLU (an eval-mode BatchNorm folded, here or by
+            # fuse_pointwise_bn): both the offset and the ReLU are monotone per channel
             pooled = gather_points(per_point, nbr).amax(dim=2)  # (B, S, C')
             return torch.relu(pooled + offset)
         y = gather_points(per_point, nbr) + offset.unsqueeze(2)  # (B, S, K, C')
@@ -439,6 +506,34 @@ class PointwiseMLP(nn.Sequential):
                 x = m(x)
             i += 1
         return x
+
+
+def fuse_pointwise_bn(net: nn.Module) -> nn.Module:
+    """Fold every eval-mode BatchNorm of ``net``'s :class:`PointwiseMLP` s into the 1x1
+    convolution before it, in place (``torch.nn.utils.fusion.fuse_conv_bn_eval``), so a decision
+    does not refold them on every forward.  For inference only: the BatchNorms are gone."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    if net.training:
+        raise ValueError("fuse_pointwise_bn: call .eval() first (training needs the BatchNorms)")
+    for mlp in [m for m in net.modules() if isinstance(m, PointwiseMLP)]:
+        mods, out = list(mlp), []
+        i = 0
+        while i < len(mods):
+            m, nxt = mods[i], mods[i + 1] if i + 1 < len(mods) else None
+            if isinstance(m, nn.Conv1d | nn.Conv2d) and isinstance(
+                nxt, nn.modules.batchnorm._BatchNorm
+            ):
+                out.append(fuse_conv_bn_eval(m, nxt))
+                i += 2
+                continue
+            out.append(m)
+            i += 1
+        for k in list(mlp._modules):
+            del mlp._modules[k]
+        for k, m in enumerate(out):
+            mlp.add_module(str(k), m)
+    return net
 
 
 def shared_mlp(channels: list[int]) -> PointwiseMLP:

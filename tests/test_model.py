@@ -262,6 +262,19 @@ def test_inference_copy_gives_the_eval_outputs(encoders):
     assert not any(isinstance(m, bn) for m in fast.modules())
 
 
+def test_mask_resnet_trains_channels_first_and_decides_channels_last():
+    """oneDNN's channels-last convolution backward was nondeterministic and corrupted the heap
+    on an AVX2 CPU (docs/architecture.md, "Training speed"): training keeps torch's default
+    layout; only the forward-only inference copy is channels-last."""
+    net = build_model(ModelConfig(**TINY))
+    conv = net.mask_encoder.backbone.layer1[0].conv1.weight  # (w, w, 3, 3): layouts differ
+    assert not net.mask_encoder.channels_last and conv.is_contiguous()
+    assert not conv.is_contiguous(memory_format=torch.channels_last)
+    fast = net.eval().for_inference().mask_encoder
+    assert fast.channels_last
+    assert fast.backbone.layer1[0].conv1.weight.is_contiguous(memory_format=torch.channels_last)
+
+
 def _grads(net, mask, points, cam_q):
     net.zero_grad(set_to_none=True)
     dt, dq = net(mask, points, cam_q)

@@ -73,7 +73,7 @@ samples:
   colour_jitter: 0.25
   distractors: 0
   max_draws: 20
-  label: eq1              # eq1: canonical optimum + Eq. 1 (paper) | yaw: the optimum of the nearest render.yaws_deg bin
+  label: eq1              # eq1: canonical optimum + Eq. 1 (paper) | yaw: the optimum of the nearest render.yaws_deg bin | world: the canonical optimum kept fixed in the world
 model:
   modalities: points_mask           # points_mask | points | mask
   point_encoders: pointnext_pointnet2   # | pointnext | pointnet2 | pointnet2_mlp | pointnext_mlp

@@ -196,11 +196,13 @@ class SamplesConfig(_Section):
     colour_jitter: float = Field(0.25, ge=0, le=1, description="object/table/wall RGB offset, max")
     distractors: int = Field(0, ge=0, le=4)
     max_draws: int = Field(20, ge=1, description="redraws per sample before it is an error")
-    label: Literal["eq1", "yaw"] = Field(
+    label: Literal["eq1", "yaw", "world"] = Field(
         "eq1",
         description="the label's optimum: eq1 = the canonical-yaw optimum carried to the sample's "
         "pose by Eq. 1 (paper); yaw = the optimum of the render.yaws_deg bin nearest the "
-        "sample's yaw, carried by Eq. 1 for the rest (docs/yaw_labels.md)",
+        "sample's yaw, carried by Eq. 1 for the rest; world = the canonical optimum's offset "
+        "from the object kept fixed in the world, not turned with the object's yaw "
+        "(docs/yaw_labels.md)",
     )
 
     @model_validator(mode="after")

@@ -4,6 +4,7 @@ world, novel meshes from any folder, and ``mvp results`` end to end on the tiny 
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -173,7 +174,7 @@ def test_registry_names_the_methods_and_a_new_baseline_is_one_function(setup, mo
 
 
 # ---- label and world_mean on a toy world ------------------------------------------------------
-def _ctx(p, centre, label_pos=None, offset=None):
+def _ctx(p, centre, label_pos=None, offset=None, label_world_pos=None, net=lambda: None):
     lay = Layout.from_config(p.scene)
     view = ev.View(
         cam_pose=np.concatenate([centre + [0.0, -0.45, 0.1], [1.0, 0, 0, 0]]),
@@ -192,8 +193,9 @@ def _ctx(p, centre, label_pos=None, offset=None):
         stream=lambda *n: np.random.default_rng(0),
         world=None,
         score=lambda v, i: 0.0,
-        net=lambda: None,
+        net=net,
         label_pos=None if label_pos is None else np.asarray(label_pos, float),
+        label_world_pos=None if label_world_pos is None else np.asarray(label_world_pos, float),
         world_offset=None if offset is None else np.asarray(offset, float),
     )
 
@@ -224,6 +226,28 @@ def test_label_and_world_mean_on_a_toy_world(setup):  # noqa: F811
     np.testing.assert_allclose(d.pose[:3], est + off)  # from the estimate, no true pose
     assert _looks_at(d.pose, est)
     assert ev.RELOOKS["world_mean"](_ctx(p, est)).pose is None
+
+
+def test_label_world_relook_and_a_decision_time_without_the_model_loading(setup):  # noqa: F811
+    p, _ = setup()
+    lay = Layout.from_config(p.scene)
+    truth = np.array([0.0, lay.setback, lay.table_z + 0.03])
+    est = truth + [0.004, 0.003, -0.002]
+    fixed = truth + [-0.08, -0.42, 0.15]  # the canonical optimum's world offset, not turned
+    d = ev.RELOOKS["label_world"](
+        _ctx(p, est, label_pos=truth + [0.1, -0.42, 0.15], label_world_pos=fixed)
+    )
+    np.testing.assert_allclose(d.pose[:3], fixed)  # its own position, not label's
+    assert not d.clamped and _looks_at(d.pose, est)
+    assert ev.RELOOKS["label_world"](_ctx(p, est)).pose is None  # no optimum: absent
+
+    def slow_load():  # the first decision of a worker process loads the network
+        time.sleep(0.3)
+
+    ctx = _ctx(p, est, net=slow_load)  # an empty mask: nothing to predict from, stay
+    pose, clamped, predicted, _, seconds = ctx.prediction()
+    assert not predicted and not clamped and seconds < 0.1  # the loading is not decision time
+    assert ctx.prediction()[4] == seconds  # computed once per trial
 
 
 def test_world_mean_offset_is_the_training_sets_mean(tmp_path):

@@ -232,14 +232,77 @@ def test_results_methods_option_and_label_yaw_end_to_end(tmp_path, params_file):
     out = tmp_path / "out"
     args = ["results", "--checkpoint", ck, "--optima", optima, "--samples", samples]
     args += ["--params", params, "--metrics", out / "r.json", "--report", out / "r.md"]
-    args += ["--plots", out / "plots", "--cgn-trials", "0", "--methods", "initial,label,label_yaw"]
+    chosen = "initial,label,label_yaw,label_world"
+    args += ["--plots", out / "plots", "--cgn-trials", "0", "--methods", chosen]
     _cli(*args)
     m = json.loads((out / "r.json").read_text())
     for det in ("antipodal", "tsdf"):
         for g in ("similar", "novel"):
-            assert set(m[det][g]) == {"initial", "label", "label_yaw"}
+            assert set(m[det][g]) == set(chosen.split(","))
             d = m["ci"][det][g]["label_yaw-label"]["sr5"]
             assert d == {"diff": 0.0, "low": 0.0, "high": 0.0}
-    assert "label_yaw − label" in (out / "r.md").read_text()
+            assert "label_world-label" in m["ci"][det][g]
+    report = (out / "r.md").read_text()
+    assert "label_yaw − label" in report and "label_world − label" in report
     res = runner.invoke(app, [str(a) for a in [*args[:-1], "label,initial"]])
     assert res.exit_code != 0 and "'initial' first" in res.output
+
+
+# ---- samples.label: world and the label_world relook ---------------------------------------------
+def test_world_label_keeps_the_canonical_world_offset_at_every_yaw():
+    """label: world re-expresses the canonical optimum so that Eq. 1 puts the camera at the
+    same world offset from the object whatever its yaw; at the canonical pose it is Eq. 1's."""
+    from pipeline.geometry import best_position
+
+    rec = {"status": "ok", "position": [0.05, -0.42, 0.12]}
+    tilt = np.array([np.cos(0.2), np.sin(0.2), 0.0, 0.0])  # a resting pose that is not upright
+    rest = np.array([0.1, 0.2, 0.4, *quat_mul(yaw_quat(0.3), tilt)])
+    want = quat_to_matrix(rest[3:]) @ np.asarray(rec["position"])
+    for deg in (-30.0, -7.0, 0.0, 12.0, 30.0):
+        pose = yawed(rest, np.radians(deg))
+        p = label_optimum(rec, pose, rest, "world")
+        np.testing.assert_allclose(
+            best_position(pose[:3], pose[3:], p) - pose[:3], want, atol=1e-12
+        )
+        eq1 = best_position(pose[:3], pose[3:], label_optimum(rec, pose, rest, "eq1")) - pose[:3]
+        if deg == 0.0:
+            np.testing.assert_allclose(p, rec["position"], atol=1e-12)
+        else:  # Eq. 1 turns the offset with the object: |deg| degrees round world z
+            turn = np.degrees(np.arctan2(eq1[1], eq1[0]) - np.arctan2(want[1], want[0]))
+            assert turn == pytest.approx(deg, abs=1e-9)
+    assert label_optimum({"status": "failed"}, rest, rest, "world") is None
+    with pytest.raises(MvpError, match="samples.label: world needs"):
+        label_optimum(rec, None, rest, "world")
+
+
+def test_world_labels_in_the_samples_stage(tmp_path, params_file):
+    """samples.label: world: every sample's label position sits at its object's canonical world
+    offset (t_best - t_obj = R(rest) p), and p_cam_obj is what Eq. 1 needs to put it there."""
+    from pipeline.dataset.samples import Pool
+    from pipeline.geometry import best_position
+
+    params = load_params(
+        params_file(samples__label="world", samples__count=12, samples__yaw_deg=30)
+    )
+    front = np.array([0.05, -0.42, 0.12])
+    optima = {
+        o.object_id: {"position": front.tolist(), "status": "ok"}
+        for o in build_catalog(params.objects)
+    }
+    out = tmp_path / "s.zarr"
+    generate_samples(
+        params, optima, out, tmp_path / "s.json", ComputeConfig(scheduler="synchronous")
+    )
+    root = zarr.open_group(str(out), mode="r")
+    pool = Pool(params, root.attrs["object_ids"])
+    yaws = []
+    for split in ("train", "test"):
+        g = root[split]
+        for pose, p, j in zip(
+            g["obj_pose"][:], g["p_cam_obj"][:], g["object_index"][:], strict=True
+        ):
+            rest = pool.rest[j]
+            off = best_position(pose[:3], pose[3:], p) - pose[:3]
+            np.testing.assert_allclose(off, quat_to_matrix(rest[3:]) @ front, atol=1e-6)
+            yaws.append(abs(relative_yaw(pose[3:], rest[3:])))
+    assert max(yaws) > np.radians(5)  # the samples were turned: Eq. 1 would have moved them

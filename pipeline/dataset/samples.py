@@ -231,14 +231,24 @@ def label_optimum(
 ) -> np.ndarray | None:
     """(3,) the optimum (object frame) a label at object ``pose`` is built from:
     ``samples.label`` eq1 = the canonical optimum (paper Eq. 1); yaw = that of the yaw bin nearest
-    the pose's turn about world z from the canonical resting pose ``rest`` (docs/yaw_labels.md).
+    the pose's turn about world z from the canonical resting pose ``rest``; world = the canonical
+    optimum re-expressed in the frame of ``pose`` so that Eq. 1 puts it at the same world offset
+    from the object as at ``rest``: ``R(pose)ᵀ R(rest) p`` (docs/yaw_labels.md).
     The one chooser of the samples stage and the evaluation's ``label`` methods."""
-    from pipeline.geometry import relative_yaw
+    from pipeline.geometry import quat_to_matrix, relative_yaw
 
     if label == "eq1":  # pose and rest are not needed
         return optimum_at_yaw(rec, None)
     if pose is None or rest is None:
-        raise MvpError("samples.label: yaw needs the object's pose and its canonical rest pose")
+        raise MvpError(
+            f"samples.label: {label} needs the object's pose and its canonical rest pose"
+        )
+    if label == "world":
+        p = optimum_at_yaw(rec, None)
+        if p is None:
+            return None
+        R, R_rest = quat_to_matrix(pose[3:]), quat_to_matrix(rest[3:])
+        return R.T @ (R_rest @ p)
     return optimum_at_yaw(rec, relative_yaw(pose[3:], rest[3:]))
 
 

@@ -32,10 +32,11 @@ from pipeline.evaluation.trial import TrialResult
 from pipeline.evaluation.world import GROUPS
 from pipeline.rng import Stream, item_rng
 
-DECISIVE = ("random", "heuristic", "world_mean", "label", "label_yaw")  # optimized - each, paired
-SHARES = ("oracle", "label", "label_yaw")  # the share of their gain over initial MVPNet realises
-# paired contrasts between two references, a - b: yaw-binned labels against Eq. 1's
-CONTRASTS = (("label_yaw", "label"),)
+# optimized - each, paired
+DECISIVE = ("random", "heuristic", "world_mean", "label", "label_yaw", "label_world")
+SHARES = ("oracle", "label", "label_yaw", "label_world")  # the share of their gain MVPNet realises
+# paired contrasts between two references, a - b: the other label designs against Eq. 1's
+CONTRASTS = (("label_yaw", "label"), ("label_world", "label"), ("label_yaw", "label_world"))
 
 
 def method_counts(results: Sequence[TrialResult], method: str, detector: str, top_n: int):

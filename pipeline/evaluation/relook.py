@@ -265,6 +265,8 @@ class RelookContext:
                  optimum for this object): only ``label`` reads it
     label_yaw_pos: (3,) the same from the optimum of the yaw bin nearest the object's yaw
                  (optima rendered at several ``render.yaws_deg``), or None: only ``label_yaw``
+    label_world_pos: (3,) the canonical optimum's world offset from the true object centre, not
+                 turned with the object's yaw (``samples.label: world``): only ``label_world``
     world_offset:(3,) the training set's mean optimum offset from the object centre, or None
     net:         () -> the loaded MVPNet (lazy)
     true_obj_pose: (7,) the object's true world pose at S0, or None: only the privileged
@@ -281,6 +283,7 @@ class RelookContext:
     net: Callable[[], Any]
     label_pos: np.ndarray | None = None
     label_yaw_pos: np.ndarray | None = None
+    label_world_pos: np.ndarray | None = None
     world_offset: np.ndarray | None = None
     true_obj_pose: np.ndarray | None = None
     cache: dict[str, Any] = field(default_factory=dict)
@@ -288,9 +291,10 @@ class RelookContext:
     def prediction(self) -> tuple[np.ndarray, bool, bool, np.ndarray | None, float]:
         """MVPNet's (pose, clamped, predicted, raw position, seconds), computed once."""
         if "prediction" not in self.cache:
+            net = self.net()  # loaded once per process, outside the decision time
             t = time.perf_counter()
             out = predict_relook(
-                self.net(),
+                net,
                 self.view0,
                 self.centre,
                 self.params,
@@ -411,6 +415,16 @@ def _label_yaw(ctx: RelookContext) -> Decision:
     if ctx.label_yaw_pos is None:
         return Decision(None)
     return _clamped_aimed(ctx, ctx.label_yaw_pos, "label_yaw")
+
+
+@register_relook("label_world")
+def _label_world(ctx: RelookContext) -> Decision:
+    """``label`` with the canonical optimum's offset from the object kept fixed in the world
+    (``samples.label: world``; docs/yaw_labels.md): it does not turn with the object's yaw, as the
+    compartment's walls do not.  Clamped and aimed the same way."""
+    if ctx.label_world_pos is None:
+        return Decision(None)
+    return _clamped_aimed(ctx, ctx.label_world_pos, "label_world")
 
 
 METHODS = tuple(RELOOKS)

@@ -31,6 +31,7 @@ LABELS = {
     "oracle": "Oracle (quality search)",
     "label": "Label view (Eq. 1 optimum at the true pose)",
     "label_yaw": "Label view, yaw bins (optimum rendered nearest the true yaw)",
+    "label_world": "Label view, world-fixed (canonical optimum's world offset, not turned)",
     "world_mean": "World mean (training set's mean optimum offset)",
 }
 FIGURE_METHODS = ("initial", "optimized", "label", "heuristic")
@@ -202,7 +203,8 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
         lines += [
             "",
             "Label designs, paired on the same trials (`label_yaw`: the optimum rendered nearest "
-            "the object's yaw; `label`: Eq. 1's canonical optimum; docs/yaw_labels.md):",
+            "the object's yaw; `label_world`: the canonical optimum's world offset, not turned "
+            "with the object; `label`: Eq. 1's canonical optimum; docs/yaw_labels.md):",
             "",
             "| Detector | Group | Comparison | ΔSR-5 [CI] | ± | ΔSR-1 [CI] |",
             "|---|---|---|---|---|---|",

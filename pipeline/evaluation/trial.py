@@ -90,21 +90,23 @@ class TrialResult:
 
 
 def label_optimum(
-    job: Job, object_id: str, pose: np.ndarray | None = None, rest: np.ndarray | None = None
+    job: Job,
+    object_id: str,
+    pose: np.ndarray | None = None,
+    rest: np.ndarray | None = None,
+    label: str = "eq1",
 ) -> np.ndarray | None:
-    """(3,) the object's optimum in its own frame (``data/optima.json``), or None: the Eq. 1
-    (canonical) one, or with ``pose`` and ``rest`` that of the yaw bin nearest the pose's yaw
-    from ``rest`` (None when the optima have no yaw bins)."""
+    """(3,) the object's optimum in its own frame (``data/optima.json``) for the label design
+    ``label`` (``samples.label``'s: eq1, yaw, world; docs/yaw_labels.md) at the object's ``pose``
+    turned from its canonical ``rest``, or None: no optimum, or ``yaw`` without yaw bins."""
     from pipeline.dataset.samples import label_optimum as choose
 
     opt = job.optima.get(object_id)
     if opt is None or opt.get("status") not in ("ok", "fallback"):
         return None
-    if pose is None:
-        return choose(opt, None, None, "eq1")
-    if "yaw_bins" not in opt:
+    if label == "yaw" and "yaw_bins" not in opt:
         return None
-    return choose(opt, pose, rest, "yaw")
+    return choose(opt, pose, rest, label)
 
 
 def run_trial(
@@ -187,7 +189,8 @@ def run_trial(
         # method but `label` is given the true pose (it sets up the scene and scores the outcome)
         seen_c = R.estimated_centre(v0, params)
         p_obj = label_optimum(job, obj.object_id)
-        p_yaw = label_optimum(job, obj.object_id, obj_pose0, job.rest(j))
+        p_yaw = label_optimum(job, obj.object_id, obj_pose0, job.rest(j), "yaw")
+        p_world = label_optimum(job, obj.object_id, obj_pose0, job.rest(j), "world")
         R0 = quat_to_matrix(obj_pose0[3:])
         ctx = R.RelookContext(
             params=params,
@@ -200,6 +203,9 @@ def run_trial(
             net=lambda: _loaded_model(job.checkpoint, params),  # once per process
             label_pos=None if p_obj is None else best_position(centre, obj_pose0[3:], p_obj),
             label_yaw_pos=None if p_yaw is None else best_position(centre, obj_pose0[3:], p_yaw),
+            label_world_pos=None
+            if p_world is None
+            else best_position(centre, obj_pose0[3:], p_world),
             world_offset=None if job.world_offset is None else np.asarray(job.world_offset),
             true_obj_pose=obj_pose0,
         )
@@ -207,7 +213,7 @@ def run_trial(
             if name == "initial":
                 continue
             if name in ("optimized", "optimized_aimed"):
-                _ = ctx.prediction()  # the network loads outside the decision time
+                _ = ctx.prediction()  # computed once, timed inside (without the loading)
             t = time.perf_counter()
             d = R.RELOOKS[name](ctx)
             if d.pose is None:

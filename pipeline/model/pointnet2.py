@@ -86,8 +86,9 @@ def ball_query(xyz: torch.Tensor, centres: torch.Tensor, radius: float, k: int) 
 
     xyz: (B, N, 3); centres: (B, S, 3).  Returns (B, S, k) int64.  Slots beyond the points found
     repeat the first one found; a centre with no neighbour (never the case when centres are a
-    subset of xyz) gets index 0.  In the ball: squared distance < radius², the differences and
-    their squares in float64 (exact for float32 inputs, as :func:`ball_query_naive`).
+    subset of xyz) gets index 0.  In the ball: squared distance < radius², computed in float64
+    (the differences of float32 inputs are exact there; the sum of their squares is rounded in
+    the same order as :func:`ball_query_naive`, so the two pick the same points).
 
     On a CPU a numba kernel scans each centre's points and stops at the k-th found: at batch 1
     (a decision) 5-20x faster than the dense (S, N) form of :func:`ball_query_torch`, which is

@@ -109,7 +109,8 @@ evaluate:
   correlation_views: 200
   declutter_rounds: 10
   detectors: [antipodal, tsdf]
-  novel_mesh_dir: null    # a folder of .obj/.stl to evaluate as the novel group (null: catalog's)
+  novel_mesh_dir: null    # a folder of .obj/.stl to evaluate as the novel group (null: catalog's);
+                          # DVC tracks this path, not the folder's files: after editing them, `dvc repro -f evaluate`
 results:                  # `make results` (not a DVC stage): the evaluation at power
   trials: 400             # paired trials per group: ±4.5 SR-5 points against initial (360 gave ±4.50 once)
   oracle_views: 16

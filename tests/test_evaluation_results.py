@@ -142,6 +142,17 @@ def test_absent_methods_are_left_out_not_invented(setup):  # noqa: F811
     assert "label in 1/6 novel trials" in ev.report_markdown(m, p)
 
 
+def test_figure_notes_tell_a_method_not_run_from_an_object_without_optima(setup):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    rs = [_trial("novel", t, {"initial": 1, "optimized": 2}) for t in range(4)]
+    m = ev.aggregate(rs, [], p)
+    m["timing"]["methods"] = ["initial", "optimized"]  # e.g. `mvp results --methods`
+    assert "the `label` method was not run" in ev.report_markdown(m, p)
+    m["timing"]["methods"] = list(ev.METHODS)  # label ran and found no optimum for them
+    report = ev.report_markdown(m, p)
+    assert "no optima for these objects" in report and "was not run" not in report
+
+
 # ---- the registry ------------------------------------------------------------------------------
 def test_registry_names_the_methods_and_a_new_baseline_is_one_function(setup, monkeypatch):  # noqa: F811
     assert tuple(ev.RELOOKS) == ev.METHODS

@@ -236,6 +236,7 @@ def test_results_methods_option_and_label_yaw_end_to_end(tmp_path, params_file):
     args += ["--plots", out / "plots", "--cgn-trials", "0", "--methods", chosen]
     _cli(*args)
     m = json.loads((out / "r.json").read_text())
+    assert m["timing"]["methods"] == chosen.split(",")
     for det in ("antipodal", "tsdf"):
         for g in ("similar", "novel"):
             assert set(m[det][g]) == set(chosen.split(","))

@@ -308,14 +308,15 @@ def figure_notes(metrics: dict, params: Params, groups: list[str]) -> list[str]:
         best = max(gains, key=gains.get)
         worst = min(gains, key=gains.get)
         lab = [d["label"] - d["initial"] for d in po.values() if "label" in d]
+        if lab:
+            tail = f"; the label view raises it on {sum(x > 0 for x in lab)} of {len(lab)}."
+        elif "label" in metrics["timing"].get("methods", METHODS):
+            tail = "; no label view (no optima for these objects)."
+        else:
+            tail = "; the `label` method was not run."
         out.append(
             f"- {g}: MVPNet raises SR-5 on {up} of {len(gains)} objects and lowers it on {down} "
-            f"(best {best} {gains[best]:+.0f}, worst {worst} {gains[worst]:+.0f} points)"
-            + (
-                f"; the label view raises it on {sum(x > 0 for x in lab)} of {len(lab)}."
-                if lab
-                else "; no label view (no optima for these objects)."
-            )
+            f"(best {best} {gains[best]:+.0f}, worst {worst} {gains[worst]:+.0f} points)" + tail
         )
     cl = metrics["clamps"]
     for g in groups:

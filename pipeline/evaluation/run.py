@@ -168,6 +168,7 @@ def evaluate(
             "workers": compute.workers if compute.scheduler != "synchronous" else 1,
             "extra_views_per_trial": job.extra_views,
             "results_mode": results_mode,
+            "methods": list(job.methods if job.methods is not None else METHODS),
         }
     )
     return finite(metrics), results

@@ -185,8 +185,10 @@ def run_trial(
 
         v0 = world.observe(cam0)
         views["initial"] = evaluate_view("initial", cam0, 0.0, v0)
-        # what the robot knows of the object's position: the estimate from the initial cloud; no
-        # method but `label` is given the true pose (it sets up the scene and scores the outcome)
+        # what the robot knows of the object's position: the estimate from the initial cloud; only
+        # the label views (`label`, `label_yaw`, `label_world`) and the privileged ceiling are
+        # given the true pose, and the oracle scores its views in the true scene (which also
+        # sets up every trial and scores its outcome)
         seen_c = R.estimated_centre(v0, params)
         p_obj = label_optimum(job, obj.object_id)
         p_yaw = label_optimum(job, obj.object_id, obj_pose0, job.rest(j), "yaw")

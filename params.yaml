@@ -50,7 +50,7 @@ scoring:
   visible_tol_m: 0.004
   com_sigma_m: 0.03       # antipodal: score x exp(-(d/sigma)^2), d = closing line to the estimated centre of mass
 optimum:
-  top_m: 16               # best views clustered (paper 800 of 1500; see README: 64 of 128 gave weak labels)
+  top_m: 4                # <= 4: each object's best single view (README "Best-view labels", session 14); paper 800 of 1500; 16 = the previous default
   eps_scale: 1.5          # DBSCAN eps = eps_scale x median 4-NN distance of the top-M views
   min_samples: 4
 samples:

@@ -104,13 +104,22 @@ def find_optimum(
         labels = DBSCAN(eps=eps, min_samples=cfg.min_samples).fit(top).labels_
     clusters = sorted(set(labels.tolist()) - {-1})
     if not clusters:
+        if len(order) <= NEIGHBOURS:
+            # optimum.top_m <= 4 is how a user asks for the best view itself (README, "Best-view
+            # labels"); a few positive views of a poorly seen object end here too
+            why = (
+                f"only {len(order)} best views (optimum.top_m={cfg.top_m}), too few to set "
+                f"DBSCAN's eps (from the {NEIGHBOURS}th-nearest-neighbour distance)"
+            )
+        else:
+            why = (
+                f"DBSCAN found no cluster among the {len(order)} best views (eps="
+                f"{eps:.4f} m, min_samples={cfg.min_samples})"
+            )
         rec.update(
             status="fallback",
             position=positions[best].tolist(),
-            reason=(
-                f"DBSCAN found no cluster among the {len(order)} best views (eps="
-                f"{eps:.4f} m, min_samples={cfg.min_samples}): best single view used"
-            ),
+            reason=f"{why}: best single view used",
             cluster_size=1,
             cluster_views=[best],
         )

@@ -28,14 +28,20 @@ def optimum(
     ] = Path("plots/views"),
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
-    """Largest DBSCAN cluster of the optimum.top_m best views, in the object frame (Eq. 1)."""
+    """Largest DBSCAN cluster of the optimum.top_m best views, in the object frame (Eq. 1);
+    optimum.top_m <= 4: each object's best single view."""
     from pipeline.config import load_params
-    from pipeline.optimum import run_optimum
+    from pipeline.optimum import NEIGHBOURS, run_optimum
 
     p = load_params(params)
     res = run_optimum(views, scores, optima, plots, p.optimum)
     counts = Counter(r["status"] for r in res.values())
     typer.echo(f"optimum: {len(res)} objects {dict(sorted(counts.items()))} -> {optima}")
+    if p.optimum.top_m <= NEIGHBOURS:
+        typer.echo(
+            f"optimum: optimum.top_m={p.optimum.top_m} (<= {NEIGHBOURS}) asks for each object's "
+            "best single view, recorded as status 'fallback' (README, 'Best-view labels')"
+        )
 
 
 COMMAND = optimum

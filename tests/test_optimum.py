@@ -67,6 +67,18 @@ def test_no_cluster_falls_back_to_best_view():
     np.testing.assert_allclose(rec["position"], pos[np.argmax(scores)])
 
 
+def test_top_m_of_four_or_fewer_is_the_best_view_and_says_why():
+    """``optimum.top_m <= 4`` gives the best single view (the best-view labels): too few views to
+    set eps, and the reason says so instead of blaming DBSCAN."""
+    pos, scores = field(np.array([0.1, -0.3, 0.2]), n=40)
+    for m in (2, 4):
+        rec = find_optimum(pos, scores, np.ones(40, bool), OptimumConfig(top_m=m))
+        assert rec["status"] == "fallback" and rec["top_m"] == m
+        assert f"optimum.top_m={m}" in rec["reason"] and "DBSCAN found" not in rec["reason"]
+        np.testing.assert_allclose(rec["position"], pos[np.argmax(scores)])
+    assert find_optimum(pos, scores, np.ones(40, bool), OptimumConfig(top_m=5))["eps_m"] > 0
+
+
 def test_deterministic():
     pos, scores = field(np.array([0.0, -0.35, 0.25]), seed=3)
     a = find_optimum(pos, scores, np.ones(len(pos), bool), CFG)

@@ -125,7 +125,9 @@ def test_score_then_optimum(workspace):
     res = json.loads(optima.read_text())
     assert res["hidden"]["status"] == "failed" and res["hidden"]["position"] is None
     assert "never visible" in res["hidden"]["reason"]
-    assert res["boxa"]["status"] in ("ok", "fallback")
+    # top_m 4: the best single view, and the stage says so
+    assert res["boxa"]["status"] == "fallback" and "optimum.top_m=4" in res["boxa"]["reason"]
+    assert "optimum.top_m=4 (<= 4) asks for each object's best single view" in r.output
     assert np.all(np.isfinite(res["boxa"]["position"]))
     assert sorted(p.name for p in plots.iterdir()) == ["boxa.png", "hidden.png"]
 

@@ -166,6 +166,7 @@ stages:
       - pipeline/model/pointnext.py
       - pipeline/model/registry.py
       - pipeline/model/resnet.py
+      - pipeline/model/traced.py
       - pipeline/sim/camera.py
       - pipeline/training.py
     params:
@@ -208,6 +209,7 @@ stages:
       - pipeline/model/pointnext.py
       - pipeline/model/registry.py
       - pipeline/model/resnet.py
+      - pipeline/model/traced.py
       - pipeline/parallel.py
       - pipeline/quality
       - pipeline/render.py

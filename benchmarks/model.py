@@ -4,7 +4,9 @@ Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelCon
 
 * ``decision_ms``: preprocessing (mask resize, FPS to ``samples.n_points``) of one rendered
   observation + one forward pass at batch 1 of the network as ``load_model`` returns it
-  (``MVPNet.for_inference``), median of repeats.
+  (``MVPNet.for_inference``, traced for decisions by ``pipeline.model.traced``), median of
+  repeats; ``decision_ms_eager`` the same with the untraced inference copy, and
+  ``decision_eager_over_traced`` their ratio, both timed in this run.
 * ``train_samples_per_s``: forward + backward + AdamW step at batch ``train.batch_size`` on
   synthetic inputs of the default shapes (the data loader is not included), with the point
   encoders' training-mode BatchNorm paths of :mod:`pipeline.model.pointnet2`;
@@ -42,7 +44,7 @@ import torch
 from pipeline import bench
 from pipeline.config import Params
 from pipeline.geometry import look_at, matrix_to_quat
-from pipeline.inference import preprocess
+from pipeline.inference import preprocess, trace_for_decisions
 from pipeline.model.loss import mvp_loss
 from pipeline.model.mvpnet import build_model, count_parameters
 from pipeline.model.pointnet2 import plain_batchnorm
@@ -133,7 +135,8 @@ def synthetic_observation(params: Params) -> tuple[np.ndarray, np.ndarray, tuple
 
 
 def decision_ms(net, params: Params, mask, depth, intrinsics, pinned: bool = True) -> float:
-    """Median ms of preprocess + forward; ``pinned``: the pipeline's path
+    """Median ms of preprocess + forward of ``net`` (the network, or its traced decision,
+    called the same way); ``pinned``: the pipeline's path
     (:func:`pipeline.inference.forward_one`, one torch thread), else torch's default threads."""
     from pipeline.inference import forward_one
 
@@ -148,7 +151,7 @@ def decision_ms(net, params: Params, mask, depth, intrinsics, pinned: bool = Tru
             args = (
                 torch.from_numpy(m.astype(np.float32))[None, None],
                 torch.from_numpy(p)[None],
-                CAM_Q if net.cfg.needs_pose else None,
+                CAM_Q if params.model.needs_pose else None,
             )
             forward_one(net, *args) if pinned else net(*args)
             times.append(time.perf_counter() - t0)
@@ -267,7 +270,17 @@ def main() -> None:
         mask, depth, intrinsics = synthetic_observation(params)
         oracle_s = None
         result["oracle_error"] = f"{type(err).__name__}: {err}"
-    result["decision_ms"] = decision_ms(net, params, mask, depth, intrinsics)
+    s = params.samples
+    traced = trace_for_decisions(net, params.model, s.n_points, s.mask_size)
+    # eager and traced alternate, so a busy machine's drift stays out of their ratio
+    eager_ms, traced_ms = [], []
+    for _ in range(3):
+        eager_ms.append(decision_ms(net, params, mask, depth, intrinsics))
+        traced_ms.append(decision_ms(traced or net, params, mask, depth, intrinsics))
+    result["decision_ms"] = statistics.median(traced_ms)
+    result["decision_ms_eager"] = statistics.median(eager_ms)
+    result["decision_eager_over_traced"] = result["decision_ms_eager"] / result["decision_ms"]
+    result["decision_traced"] = traced is not None
     result["decision_ms_default_threads"] = decision_ms(
         net, params, mask, depth, intrinsics, pinned=False
     )

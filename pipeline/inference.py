@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -137,13 +139,16 @@ def params_hash(cfg_model: ModelConfig, cfg_train: TrainConfig) -> str:
 @dataclass(frozen=True)
 class LoadedModel:
     """A trained MVPNet in eval mode (:meth:`MVPNet.for_inference`), with what inference needs
-    to prepare its inputs."""
+    to prepare its inputs.  ``decision``: the same network traced for batch-1 decisions
+    (:mod:`pipeline.model.traced`), which :func:`predict` runs; None where it could not be
+    traced (``predict`` then runs ``net``)."""
 
     net: MVPNet
     cfg: ModelConfig
     n_points: int
     mask_size: int
     params_hash: str
+    decision: Callable[..., tuple[torch.Tensor, torch.Tensor]] | None = None
 
 
 def checkpoint_payload(
@@ -159,8 +164,11 @@ def checkpoint_payload(
     }
 
 
-def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) -> LoadedModel:
-    """Load ``models/mvpnet.pt``; with ``expected_cfg``, refuse a checkpoint of another config."""
+def load_model(
+    checkpoint: Path | str, expected_cfg: ModelConfig | None = None, trace: bool = True
+) -> LoadedModel:
+    """Load ``models/mvpnet.pt``; with ``expected_cfg``, refuse a checkpoint of another config.
+    ``trace``: also trace the network for batch-1 decisions (:func:`trace_for_decisions`)."""
     path = Path(checkpoint)
     if not path.is_file():
         raise MvpError(f"{path}: no checkpoint; run `dvc repro train` or pass --checkpoint")
@@ -194,7 +202,32 @@ def load_model(checkpoint: Path | str, expected_cfg: ModelConfig | None = None) 
             f"{path}: weights do not fit the stored model config ({err}); retrain it"
         ) from None
     net = net.eval().for_inference()  # BatchNorm folded: decisions only, never trained on
-    return LoadedModel(net, cfg, int(ck["n_points"]), int(ck["mask_size"]), str(ck["params_hash"]))
+    n_points, mask_size = int(ck["n_points"]), int(ck["mask_size"])
+    decision = trace_for_decisions(net, cfg, n_points, mask_size, str(path)) if trace else None
+    return LoadedModel(net, cfg, n_points, mask_size, str(ck["params_hash"]), decision)
+
+
+def trace_for_decisions(
+    net: MVPNet, cfg: ModelConfig, n_points: int, mask_size: int, name: str = "model"
+) -> Callable[..., tuple[torch.Tensor, torch.Tensor]] | None:
+    """``net`` as one frozen TorchScript graph for batch-1 decisions
+    (:func:`pipeline.model.traced.trace_decision`: the same outputs, checked, at about 1.7x the
+    speed), or None with a warning where it cannot be traced or the trace disagrees with it."""
+    from pipeline.model.traced import trace_decision
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as a decision runs (forward_one); the checks warm that path up
+    try:
+        return trace_decision(net, mask_size, n_points, cfg.needs_pose, cfg.privileged_pose)
+    except Exception as err:  # TraceMismatch, or a torch without TorchScript: decide eagerly
+        warnings.warn(
+            f"{name}: decisions run the eager network, slower, with the same outputs "
+            f"(tracing it failed: {type(err).__name__}: {err})",
+            stacklevel=2,
+        )
+        return None
+    finally:
+        torch.set_num_threads(threads)
 
 
 # --- prediction ------------------------------------------------------------------------------
@@ -266,7 +299,7 @@ def predict(
         )
     m = torch.from_numpy(mask.astype(np.float32))[None, None]  # (1, 1, M, M)
     p = torch.from_numpy(points)[None]  # (1, P, 3)
-    dt, dq = forward_one(model.net, m, p, q, rel)
+    dt, dq = forward_one(model.decision or model.net, m, p, q, rel)
     dq = geometry.canonical_quat(dq[0].double().numpy())
     return dt[0].double().numpy(), dq / np.linalg.norm(dq)
 

@@ -211,8 +211,9 @@ def trace_for_decisions(
     net: MVPNet, cfg: ModelConfig, n_points: int, mask_size: int, name: str = "model"
 ) -> Callable[..., tuple[torch.Tensor, torch.Tensor]] | None:
     """``net`` as one frozen TorchScript graph for batch-1 decisions
-    (:func:`pipeline.model.traced.trace_decision`: the same outputs, checked, at about 1.7x the
-    speed), or None with a warning where it cannot be traced or the trace disagrees with it."""
+    (:func:`pipeline.model.traced.trace_decision`: the same outputs, checked; the default
+    forward 8.8 against 11.8 ms on an AVX2 EPYC), or None with a warning where it cannot be
+    traced or the trace disagrees with it."""
     from pipeline.model.traced import trace_decision
 
     threads = torch.get_num_threads()

@@ -128,3 +128,14 @@ def test_load_model_falls_back_to_eager_with_a_warning(tmp_path, monkeypatch):
     mask, points, q, _ = observation(MASK, N_POINTS, 5)
     dt, dq = predict(model, mask[0, 0].numpy(), points[0].numpy(), q[0].numpy())
     assert np.isfinite(dt).all() and abs(np.linalg.norm(dq) - 1) < 1e-6
+
+
+def test_a_trace_giving_nan_is_caught(monkeypatch):
+    """NaN is never close to the eager answer (nor larger than any difference): refused too."""
+
+    def nan_graph(module):
+        return lambda *args: tuple(torch.full_like(t, float("nan")) for t in module(*args))
+
+    monkeypatch.setattr(torch.jit, "freeze", nan_graph)
+    with pytest.raises(TraceMismatch, match="by up to nan"):
+        trace_decision(inference_net(TINY), MASK, N_POINTS, TINY.needs_pose, False)

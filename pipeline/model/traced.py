@@ -1,9 +1,9 @@
 """MVPNet's batch-1 decision as one frozen TorchScript graph (``torch.jit.trace`` + ``freeze``).
 
-At batch 1 on a CPU a forward is about 1500 small aten ops, and their Python and dispatch
-overhead, not their arithmetic, is most of a decision's time (docs/architecture.md, "Decision
-time").  A trace replays the same ops from C++, with the inference copy's weights frozen in as
-constants: the same function, without the Python.
+At batch 1 on a CPU a forward is about 1600 small aten ops, and the Python around them (module
+calls, the encoders' bookkeeping) is a large part of a decision's time (docs/architecture.md,
+"Decision time").  A trace replays the same ops from C++, with the inference copy's weights
+frozen in as constants: the same function, without the Python.
 
 FPS and the ball query are index computations in numpy (fpsample, numba) that a trace cannot
 see into: a plain trace would freeze the example's indices into the graph and give every later
@@ -132,8 +132,8 @@ class TracedDecision:
 
 def observation(mask_size: int, n_points: int, seed: int) -> tuple[torch.Tensor, ...]:
     """A synthetic batch-1 input of the decision's shapes: a rectangular mask, an ellipsoidal
-    object-sized cloud about 0.45 m before the camera, a camera looking down at it from the
-    side, and an object pose relative to it; ``seed`` moves all of them."""
+    object-sized cloud about 0.45 m before the camera, a random camera orientation (w >= 0) and
+    a random object pose relative to it (9 numbers); ``seed`` moves all of them."""
     rng = np.random.default_rng(seed)
     m = np.zeros((mask_size, mask_size), dtype=np.float32)
     h, w = rng.integers(mask_size // 6, mask_size // 2, size=2)
@@ -176,14 +176,15 @@ def trace_decision(
         warnings.simplefilter("ignore", DeprecationWarning)
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         frozen = torch.jit.freeze(torch.jit.trace(wrapped, example, check_trace=False))
-    worst = 0.0
+    off: list[float] = []  # max |difference| of each output that is not close (NaN included)
     for seed in range(1, CHECKS + 1):
         x = inputs(seed)
         want, got = wrapped(*x), frozen(*x)
         for a, b in zip(want, got, strict=True):
             if not torch.allclose(a, b, atol=ATOL, rtol=RTOL):
-                worst = max(worst, float((a - b).abs().max()))
-    if worst > 0:
+                off.append(float((a - b).abs().max()))
+    if off:
+        worst = max(off, key=lambda d: (d != d, d))  # a NaN is the worst
         raise TraceMismatch(
             f"the traced decision differs from the eager network by up to {worst:.3g} on "
             "synthetic inputs; a model module may compute an index outside "

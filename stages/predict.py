@@ -56,7 +56,8 @@ def predict(
     from pipeline.inference import predict as run_model
 
     expected = load_params(params).model if params is not None else None
-    model = load_model(checkpoint, expected)
+    # one decision per call: tracing (about 3 s) would cost far more than it saves (~3 ms)
+    model = load_model(checkpoint, expected, trace=False)
     m, d = read_mask(mask), read_depth(depth)
     inputs = preprocess(
         m, depth=d, intrinsics=(fx, fy, cx, cy), n_points=model.n_points, mask_size=model.mask_size

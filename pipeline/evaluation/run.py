@@ -76,7 +76,8 @@ def prepare_job(
     the novel mesh folder."""
     from pipeline.inference import load_model
 
-    load_model(checkpoint, params.model)  # MvpError: missing, foreign or other model config
+    # MvpError: missing, foreign or other model config; a check only, so not traced (3 s)
+    load_model(checkpoint, params.model, trace=False)
     resolve_detectors(params.evaluate.detectors)
     if methods is not None:
         bad = [m for m in methods if m not in METHODS]

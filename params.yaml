@@ -99,6 +99,7 @@ train:
   num_workers: 0
   shuffle_buffer: 1024
   device: cpu
+  seed: null              # null = the global seed; another number retrains on the same samples
 evaluate:
   trials: 80              # per group (paper 250)
   top_n: 5

@@ -282,6 +282,12 @@ class TrainConfig(_Section):
     num_workers: int = Field(0, ge=0)
     shuffle_buffer: int = Field(1024, ge=1)
     device: Literal["cpu", "cuda", "auto"] = "cpu"
+    seed: int | None = Field(
+        None,
+        ge=0,
+        description="the training's own seed (model init, data order); null = the global "
+        "seed. Set it to train again on the same samples: the global seed moves every stage",
+    )
 
 
 class EvaluateConfig(_Section):

@@ -127,9 +127,13 @@ def stored_model_config(cfg: ModelConfig) -> dict[str, Any]:
 
 
 def params_hash(cfg_model: ModelConfig, cfg_train: TrainConfig) -> str:
-    """sha256 of the canonical JSON of the model and train params that made a checkpoint."""
+    """sha256 of the canonical JSON of the model and train params that made a checkpoint.
+
+    A null ``train.seed`` (the global seed's training, as before the field existed) is left out,
+    so those checkpoints keep their hash; the global seed itself is never part of it."""
+    train = cfg_train.model_dump(mode="json", exclude={"seed"} if cfg_train.seed is None else None)
     blob = json.dumps(
-        {"model": stored_model_config(cfg_model), "train": cfg_train.model_dump(mode="json")},
+        {"model": stored_model_config(cfg_model), "train": train},
         sort_keys=True,
         separators=(",", ":"),
     )

@@ -29,7 +29,8 @@ def train(
     from pipeline.training import train as run_training  # torch import only when training
 
     p = load_params(params)
-    result = run_training(samples, p.model, p.train, p.seed, model_out, metrics, live_dir)
+    seed = p.seed if p.train.seed is None else p.train.seed  # train.seed: a retrain, same samples
+    result = run_training(samples, p.model, p.train, seed, model_out, metrics, live_dir)
     summary = {"test": result["test"], "reference": result["reference"]}
     typer.echo(json.dumps(summary | {"beats_references": result["beats_references"]}))
 

@@ -158,3 +158,27 @@ def test_train_stage_command(store, tmp_path):
     assert (out / "m.pt").is_file()
     res = CliRunner().invoke(app, [*args[:2], str(tmp_path / "missing.zarr"), *args[3:]])
     assert res.exit_code == 2 and "no samples store" in res.output
+
+
+def test_train_seed_retrains_on_the_same_samples(store, tmp_path):
+    """``train.seed`` replaces the global seed in training only: set, it gives the weights of a
+    run under that global seed; null, those of the global seed."""
+    from stages.cli import app
+
+    def run(name: str, seed: int, train_seed: int | None) -> dict:
+        params = tmp_path / f"{name}.yaml"
+        cfg_train = {**TINY_TRAIN.model_dump(), "epochs": 1, "seed": train_seed}
+        params.write_text(
+            yaml.safe_dump({"seed": seed, "model": TINY_MODEL.model_dump(), "train": cfg_train})
+        )
+        out = tmp_path / name
+        args = ["train", "--samples", str(store), "--model-out", str(out / "m.pt"), "--metrics"]
+        args += [str(out / "t.json"), "--live-dir", str(out / "live"), "--params", str(params)]
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 0, res.output
+        return torch.load(out / "m.pt", weights_only=True)["state_dict"]
+
+    base, retrain, same = run("g0", 0, None), run("t7", 0, 7), run("g7", 7, None)
+    assert all(torch.equal(retrain[k], same[k]) for k in retrain)
+    assert not all(torch.equal(base[k], retrain[k]) for k in base)
+    assert all(torch.equal(base[k], v) for k, v in run("t0", 3, 0).items())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -134,6 +135,48 @@ def test_fps_fast_agrees_with_naive():
     assert torch.equal(farthest_point_sample_torch(xyz, 12), farthest_point_sample_naive(xyz, 12))
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_fps_is_fpsamples_exact_sequence_ties_included(threads):
+    """The kernel returns fpsample's exact ``fps_sampling`` sequence (start 0, a tie to the
+    highest index), which chose every trained checkpoint's centroids: on clouds with duplicate
+    points and on grids full of equal distances, at batch 1 and in parallel over a batch."""
+    fpsample = pytest.importorskip("fpsample")
+    rng = np.random.default_rng(3)
+    clouds = []
+    for t in range(24):
+        n_pts = int(rng.choice([40, 130, 600]))
+        c = (rng.normal(size=(n_pts, 3)) * rng.uniform(0.05, 3.0)).astype(np.float32)
+        if t % 3 == 0:
+            c[rng.integers(n_pts, size=n_pts // 3)] = c[rng.integers(n_pts, size=n_pts // 3)]
+        if t % 3 == 1:
+            c = np.round(c * 2) / 2  # a grid: many exact ties
+        clouds.append(c)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for c in clouds:
+            n = min(len(c), 33)
+            want = fpsample.fps_sampling(c, n, start_idx=0).astype(np.int64)
+            got = farthest_point_sample(torch.from_numpy(c)[None], n)[0].numpy()
+            assert np.array_equal(got, want)
+        batch = torch.from_numpy(np.stack([c[:40] for c in clouds]))  # (24, 40, 3)
+        want = np.stack([fpsample.fps_sampling(c[:40], 17, start_idx=0) for c in clouds])
+        assert np.array_equal(farthest_point_sample(batch, 17).numpy(), want.astype(np.int64))
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_fps_tie_rule_is_the_same_on_every_path():
+    """On a grid (equal distances everywhere) the CPU kernel, the torch (GPU) path and the loop
+    reference all give a tie to the highest index."""
+    g = torch.Generator().manual_seed(4)
+    grid = torch.stack(torch.meshgrid(*[torch.arange(4.0)] * 3, indexing="ij"), -1)
+    xyz = grid.reshape(1, -1, 3)[:, torch.randperm(64, generator=g)]
+    want = farthest_point_sample_naive(xyz, 20)
+    assert torch.equal(farthest_point_sample(xyz, 20), want)
+    assert torch.equal(farthest_point_sample_torch(xyz, 20), want)
+
+
 def test_fps_picks_spread_points_first():
     xyz = torch.tensor([[[0.0, 0, 0], [0.01, 0, 0], [1.0, 0, 0], [0.5, 0, 0]]])
     assert farthest_point_sample(xyz, 3).tolist() == [[0, 2, 3]]
@@ -155,6 +198,32 @@ def test_ball_query_pads_with_first_neighbour_and_handles_k_above_n(query):
     idx = query(xyz, xyz[:, :1], 0.1, 5)
     assert idx.tolist() == [[[0, 2, 0, 0, 0]]]
     assert torch.equal(idx, ball_query_naive(xyz, xyz[:, :1], 0.1, 5))
+
+
+def test_ball_query_pruning_skips_no_point_of_a_ball():
+    """A raster-ordered cloud above ``BALL_PRUNE_MIN_POINTS`` (the pruned path): centres on
+    block boxes' faces and corners, radii a rounding away from them; the answer is the
+    reference's, and the same with pruning switched off."""
+    from pipeline.model import pointnet2
+
+    g = torch.Generator().manual_seed(6)
+    v, u = torch.meshgrid(torch.arange(24.0), torch.arange(40.0), indexing="ij")
+    depth = 1.0 + 0.1 * torch.sin(u / 7) * torch.cos(v / 5)
+    xyz = (torch.stack([u * 0.02, v * 0.02, depth], -1).reshape(1, -1, 3)).float()  # (1, 960, 3)
+    assert xyz.shape[1] >= pointnet2.BALL_PRUNE_MIN_POINTS
+    centres = torch.cat([xyz[:, :: pointnet2.BALL_BLOCK], xyz[:, 7::61] + 0.013], 1)
+    centres = centres + torch.randn(centres.shape, generator=g) * 1e-4
+    for radius in (0.02, 0.0200001, 0.05, 0.3):
+        want = ball_query_naive(xyz, centres, radius, 12)
+        assert torch.equal(ball_query(xyz, centres, radius, 12), want)
+    before = pointnet2.BALL_PRUNE_MIN_POINTS
+    pointnet2.BALL_PRUNE_MIN_POINTS = 10**9
+    try:
+        assert torch.equal(
+            ball_query(xyz, centres, 0.05, 12), ball_query_naive(xyz, centres, 0.05, 12)
+        )
+    finally:
+        pointnet2.BALL_PRUNE_MIN_POINTS = before
 
 
 @pytest.mark.parametrize("threads", [1, 2])

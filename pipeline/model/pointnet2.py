@@ -3,8 +3,9 @@
 The building blocks (farthest point sampling, ball query, grouping) are shared with
 :mod:`pipeline.model.pointnext` and with preprocessing (:mod:`pipeline.inference`).  Each fast,
 batched op has a naive loop reference beside it (``*_naive``), and ``tests/test_model.py`` checks
-that they agree, as pytorch3d does for ``sample_farthest_points``.  On a CPU, FPS is
-fpsample's C++ and the ball query a numba kernel (both index computations, never differentiated).
+that they agree, as pytorch3d does for ``sample_farthest_points``.  On a CPU, FPS follows
+fpsample's exact FPS rule and the ball query PointNet++'s, as numba kernels (both index
+computations, never differentiated).
 
 Coordinates entering the encoders are centred on the cloud centroid and divided by
 ``POINT_SCALE_M`` (done in :mod:`pipeline.model.mvpnet`), so radii here are in those units.
@@ -31,25 +32,81 @@ POINT_SCALE_M = 0.1  # 10 cm: an object of the catalog (~7.5 cm) spans about one
 def farthest_point_sample(xyz: torch.Tensor, n: int) -> torch.Tensor:
     """Farthest point sampling, starting at index 0 (deterministic).
 
-    xyz: (B, N, 3) float; n <= N.  Returns (B, n) int64 indices.  Ties go to the lowest index.
-    """
+    xyz: (B, N, 3) float; n <= N.  Returns (B, n) int64 indices.  Each step takes the point
+    farthest from those chosen (squared distances in float32, summed x + y + z); a tie goes to
+    the highest index.  That is fpsample's exact ``fps_sampling`` rule, which trained every
+    checkpoint before this kernel: the same sequence, so the same networks.
+
+    On a CPU a numba kernel (:func:`_fps_rows`): one pass per step that updates the distances
+    and their maximum over coordinate columns (vectorised), then a backward scan for the
+    maximum's last index; 2-4x fpsample's time at a decision's 1024 -> 128 points
+    (docs/architecture.md, "Decision time").  A batch of several clouds runs one per thread on
+    torch's intra-op threads, so a decision pinned to one thread stays on one core."""
     B, N, _ = xyz.shape
     if n > N:
         raise ValueError(f"farthest_point_sample: asked for {n} of {N} points")
-    if xyz.device.type == "cpu":
-        # fpsample's C++ FPS: the same sequence as the loop below (same start, same rule) at
-        # ~15x the speed on a CPU, where FPS is otherwise the encoders' main cost
-        import fpsample
+    if xyz.device.type != "cpu":
+        return farthest_point_sample_torch(xyz, n)
+    out = np.empty((B, n), dtype=np.int64)
+    if B == 0 or n == 0:
+        return torch.from_numpy(out)
+    x = np.ascontiguousarray(xyz.detach().to(torch.float32).numpy())
+    threads = min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS, B)
+    if threads > 1:
+        numba.set_num_threads(threads)
+        _fps_parallel(x, out, threads)
+    else:
+        _fps_rows(x, out, 0, B)
+    return torch.from_numpy(out)
 
-        pts = xyz.detach().to(torch.float32).numpy()
-        out = [fpsample.fps_sampling(pts[b], n, start_idx=0) for b in range(B)]
-        return torch.from_numpy(np.stack(out).astype(np.int64))
-    return farthest_point_sample_torch(xyz, n)
+
+# nnan: no NaN reaches the loop (inputs are finite), which lets LLVM vectorise the min/max;
+# contraction and reassociation stay off, so each distance is the float32
+# ((dx*dx + dy*dy) + dz*dz) of the reference
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"nnan"})
+def _fps_rows(xyz, out, start, stop):  # pragma: no cover (compiled)
+    """:func:`farthest_point_sample` of the clouds ``start``..``stop - 1`` of ``xyz`` (B, N, 3)
+    into ``out`` (B, n)."""
+    N, n = xyz.shape[1], out.shape[1]
+    x = np.empty(N, np.float32)
+    y = np.empty(N, np.float32)
+    z = np.empty(N, np.float32)
+    d = np.empty(N, np.float32)
+    for b in range(start, stop):
+        for j in range(N):
+            x[j], y[j], z[j] = xyz[b, j, 0], xyz[b, j, 1], xyz[b, j, 2]
+            d[j] = np.inf
+        cur = 0
+        for i in range(n):
+            out[b, i] = cur
+            if i == n - 1:
+                break
+            cx, cy, cz = x[cur], y[cur], z[cur]
+            m = np.float32(-1.0)
+            for j in range(N):
+                dx = x[j] - cx
+                dy = y[j] - cy
+                dz = z[j] - cz
+                v = min(dx * dx + dy * dy + dz * dz, d[j])
+                d[j] = v
+                m = max(m, v)
+            j = N - 1
+            while d[j] != m:  # the last index at the maximum
+                j -= 1
+            cur = j
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _fps_parallel(xyz, out, chunks):  # pragma: no cover (compiled)
+    """:func:`_fps_rows` over the batch in ``chunks`` chunks, one per thread."""
+    B = xyz.shape[0]
+    for c in numba.prange(chunks):
+        _fps_rows(xyz, out, B * c // chunks, B * (c + 1) // chunks)
 
 
 @torch.no_grad()
 def farthest_point_sample_torch(xyz: torch.Tensor, n: int) -> torch.Tensor:
-    """Batched pure-torch FPS (the GPU path of :func:`farthest_point_sample`)."""
+    """Batched pure-torch FPS (the GPU path of :func:`farthest_point_sample`, same tie rule)."""
     B, N, _ = xyz.shape
     idx = torch.zeros(B, n, dtype=torch.long, device=xyz.device)
     dist = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
@@ -59,25 +116,34 @@ def farthest_point_sample_torch(xyz: torch.Tensor, n: int) -> torch.Tensor:
         idx[:, i] = far
         c = xyz[rows, far].unsqueeze(1)  # (B, 1, 3)
         dist = torch.minimum(dist, ((xyz - c) ** 2).sum(-1))  # (B, N)
-        far = dist.argmax(-1)  # (B,)
+        far = N - 1 - dist.flip(-1).argmax(-1)  # (B,) the last index at the maximum
     return idx
 
 
 def farthest_point_sample_naive(xyz: torch.Tensor, n: int) -> torch.Tensor:
-    """Loop reference for :func:`farthest_point_sample` (one cloud and one point at a time)."""
+    """Loop reference for :func:`farthest_point_sample` (one cloud and one point at a time;
+    float32 distances, a tie to the highest index)."""
     out = []
-    for cloud in xyz.tolist():
+    for cloud in xyz.to(torch.float32).numpy():
         chosen = [0]
-        best = [float("inf")] * len(cloud)
+        best = [np.float32(np.inf)] * len(cloud)
         while len(chosen) < n:
             last = cloud[chosen[-1]]
             for j, p in enumerate(cloud):
-                d = sum((a - b) ** 2 for a, b in zip(p, last, strict=True))
-                best[j] = min(best[j], d)
+                dx, dy, dz = (p[0] - last[0]), (p[1] - last[1]), (p[2] - last[2])
+                best[j] = min(best[j], dx * dx + dy * dy + dz * dz)  # float32 throughout
             m = max(best)
-            chosen.append(best.index(m))
+            chosen.append(len(best) - 1 - best[::-1].index(m))
         out.append(chosen)
     return torch.tensor(out, dtype=torch.long)
+
+
+#: the ball query's pruning block (points in index order): a rendered cloud is in image order,
+#: so consecutive points lie close together and most blocks' boxes miss a given ball
+BALL_BLOCK = 16
+#: fewer points than this and the query scans without pruning: the deeper levels' clouds are in
+#: FPS order, spread over the object, where few blocks could be skipped
+BALL_PRUNE_MIN_POINTS = 512
 
 
 @torch.no_grad()
@@ -92,56 +158,105 @@ def ball_query(xyz: torch.Tensor, centres: torch.Tensor, radius: float, k: int) 
 
     On a CPU a numba kernel scans each centre's points and stops at the k-th found: at batch 1
     (a decision) 5-20x faster than the dense (S, N) form of :func:`ball_query_torch`, which is
-    the GPU path; it uses torch's intra-op thread count, so a decision pinned to one thread
-    (:func:`pipeline.inference.forward_one`) stays on one core."""
+    the GPU path.  On a cloud of at least ``BALL_PRUNE_MIN_POINTS`` it skips each block of
+    ``BALL_BLOCK`` consecutive points whose bounding box lies outside the ball: the box's
+    squared distance, rounded the same way, is never above a member's, so no point in the ball
+    is ever skipped and the answer is the unpruned scan's.  It uses torch's intra-op thread
+    count, so a decision pinned to one thread (:func:`pipeline.inference.forward_one`) stays on
+    one core."""
     if xyz.device.type != "cpu":
         return ball_query_torch(xyz, centres, radius, k)
     B, S = centres.shape[:2]
+    N = xyz.shape[1]
     out = np.empty((B, S, k), dtype=np.int64)
     if B * S == 0 or k == 0:
         return torch.from_numpy(out)
     x = np.ascontiguousarray(xyz.detach().to(torch.float32).numpy())
     c = np.ascontiguousarray(centres.detach().to(torch.float32).numpy())
     r2 = float(radius) * float(radius)
+    blk = BALL_BLOCK if N >= BALL_PRUNE_MIN_POINTS else max(N, 1)
     threads = min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)
     if threads > 1 and B > 1:
         numba.set_num_threads(threads)
-        _ball_query_parallel(x, c, r2, out, threads)
+        _ball_query_parallel(x, c, r2, blk, out, threads)
     else:
-        _ball_query_rows(x, c, r2, out, 0, B * S)
+        _ball_query_serial(x, c, r2, blk, out)
     return torch.from_numpy(out)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _ball_query_rows(xyz, centres, r2, out, start, stop):  # pragma: no cover (compiled)
-    """:func:`ball_query` for the flat (b, s) rows ``start``..``stop - 1`` of ``out`` (B, S, K)."""
+def _block_boxes(xyz, blk):  # pragma: no cover (compiled)
+    """Per cloud, the float64 bounding box of each block of ``blk`` consecutive points:
+    (lo, hi), each (B, ceil(N / blk), 3)."""
+    B, N = xyz.shape[0], xyz.shape[1]
+    nb = (N + blk - 1) // blk
+    lo = np.full((B, nb, 3), np.inf)
+    hi = np.full((B, nb, 3), -np.inf)
+    for b in range(B):
+        for j in range(N):
+            q = j // blk
+            for a in range(3):
+                v = np.float64(xyz[b, j, a])
+                lo[b, q, a] = min(lo[b, q, a], v)
+                hi[b, q, a] = max(hi[b, q, a], v)
+    return lo, hi
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ball_query_rows(xyz, centres, r2, lo, hi, out, start, stop):  # pragma: no cover (compiled)
+    """:func:`ball_query` for the flat (b, s) rows ``start``..``stop - 1`` of ``out`` (B, S, K);
+    ``lo``, ``hi``: :func:`_block_boxes` of ``xyz``."""
     S, K, N = centres.shape[1], out.shape[2], xyz.shape[1]
+    nb = lo.shape[1]
+    blk = (N + nb - 1) // nb
     for t in range(start, stop):
         b, s = t // S, t % S
         cx = np.float64(centres[b, s, 0])
         cy = np.float64(centres[b, s, 1])
         cz = np.float64(centres[b, s, 2])
         n = 0
-        for j in range(N):
-            dx = np.float64(xyz[b, j, 0]) - cx
-            dy = np.float64(xyz[b, j, 1]) - cy
-            dz = np.float64(xyz[b, j, 2]) - cz
-            if dx * dx + dy * dy + dz * dz < r2:
-                out[b, s, n] = j
-                n += 1
-                if n == K:
-                    break
+        for q in range(nb):
+            # the box's squared distance: each term at most a member's, in the same rounding
+            # (one block: no pruning, the plain scan)
+            if nb > 1:
+                ex = max(lo[b, q, 0] - cx, 0.0, cx - hi[b, q, 0])
+                ey = max(lo[b, q, 1] - cy, 0.0, cy - hi[b, q, 1])
+                ez = max(lo[b, q, 2] - cz, 0.0, cz - hi[b, q, 2])
+                if ex * ex + ey * ey + ez * ez >= r2:
+                    continue
+            for j in range(q * blk, min(N, (q + 1) * blk)):
+                dx = np.float64(xyz[b, j, 0]) - cx
+                dy = np.float64(xyz[b, j, 1]) - cy
+                dz = np.float64(xyz[b, j, 2]) - cz
+                if dx * dx + dy * dy + dz * dz < r2:
+                    out[b, s, n] = j
+                    n += 1
+                    if n == K:
+                        break
+            if n == K:
+                break
         first = out[b, s, 0] if n > 0 else 0
         for i in range(n, K):
             out[b, s, i] = first
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ball_query_serial(xyz, centres, r2, blk, out):  # pragma: no cover (compiled)
+    """:func:`_ball_query_rows` over every row, boxes of ``blk`` points (one compiled call: a
+    decision's small queries pay one dispatch)."""
+    lo, hi = _block_boxes(xyz, blk)
+    _ball_query_rows(xyz, centres, r2, lo, hi, out, 0, centres.shape[0] * centres.shape[1])
+
+
 @numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _ball_query_parallel(xyz, centres, r2, out, chunks):  # pragma: no cover (compiled)
+def _ball_query_parallel(xyz, centres, r2, blk, out, chunks):  # pragma: no cover (compiled)
     """:func:`_ball_query_rows` over every row in ``chunks`` chunks, one per thread."""
+    lo, hi = _block_boxes(xyz, blk)
     rows = centres.shape[0] * centres.shape[1]
     for c in numba.prange(chunks):
-        _ball_query_rows(xyz, centres, r2, out, rows * c // chunks, rows * (c + 1) // chunks)
+        _ball_query_rows(
+            xyz, centres, r2, lo, hi, out, rows * c // chunks, rows * (c + 1) // chunks
+        )
 
 
 @torch.no_grad()

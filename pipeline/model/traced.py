@@ -5,7 +5,7 @@ calls, the encoders' bookkeeping) is a large part of a decision's time (docs/arc
 "Decision time").  A trace replays the same ops from C++, with the inference copy's weights
 frozen in as constants: the same function, without the Python.
 
-FPS and the ball query are index computations in numpy (fpsample, numba) that a trace cannot
+FPS and the ball query are index computations in numba kernels that a trace cannot
 see into: a plain trace would freeze the example's indices into the graph and give every later
 cloud the example's neighbourhoods.  Here they are torch custom ops
 (``torch.library.custom_op``: ``mvp::farthest_point_sample``, ``mvp::ball_query``, which call

@@ -39,8 +39,8 @@ def farthest_point_sample(xyz: torch.Tensor, n: int) -> torch.Tensor:
 
     On a CPU a numba kernel (:func:`_fps_rows`): one pass per step that updates the distances
     and their maximum over coordinate columns (vectorised), then a backward scan for the
-    maximum's last index; 2-4x fpsample's time at a decision's 1024 -> 128 points
-    (docs/architecture.md, "Decision time").  A batch of several clouds runs one per thread on
+    maximum's last index; about twice as fast as fpsample's at a decision's 1024 -> 128 points
+    (docs/architecture.md, "Decision time"; ``benchmarks/index_ops.py``).  A batch of several clouds runs one per thread on
     torch's intra-op threads, so a decision pinned to one thread stays on one core."""
     B, N, _ = xyz.shape
     if n > N:
@@ -91,7 +91,7 @@ def _fps_rows(xyz, out, start, stop):  # pragma: no cover (compiled)
                 d[j] = v
                 m = max(m, v)
             j = N - 1
-            while d[j] != m:  # the last index at the maximum
+            while j > 0 and d[j] != m:  # the last index at the maximum
                 j -= 1
             cur = j
 

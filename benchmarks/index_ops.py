@@ -5,8 +5,7 @@
 * ``ball_over_unpruned``: the ball query with block pruning switched off ÷ with it, at the
   first level (1024 points, 128 centres, the same answer, asserted).
 
-The cloud: a tilted plate 45 cm before the camera (as ``benchmarks/model.py``'s synthetic
-observation), back-projected, FPS to ``samples.n_points`` as in preprocessing, centred and scaled
+The cloud: :func:`pipeline.bench.plate_observation`'s plate, back-projected, FPS to ``samples.n_points`` as in preprocessing, centred and scaled
 as in the network.  One torch
 thread, as a decision.  Prints one JSON line::
 
@@ -42,13 +41,8 @@ def main() -> None:
     bench.parser(__doc__, sets=False).parse_args()  # --help; no options
     torch.set_num_threads(1)
     params = bench.load_bench_params()
-    cam, s = params.camera, params.samples
-    h, w = cam.height, cam.width
-    f = 0.5 * h / np.tan(np.radians(cam.fovy_deg) / 2)
-    v, u = np.mgrid[0:h, 0:w]
-    mask = (abs(u - w / 2) < w / 10) & (abs(v - h / 2) < h / 6)
-    depth = np.where(mask, 0.45 + 0.001 * (u - w / 2), 0.0)
-    intrinsics = (f, f, w / 2, h / 2)
+    s = params.samples
+    mask, depth, intrinsics = bench.plate_observation(params)
     _, p = preprocess(
         mask, depth=depth, intrinsics=intrinsics, n_points=s.n_points, mask_size=s.mask_size
     )

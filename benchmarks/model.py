@@ -125,13 +125,7 @@ def vr_rotation(pose7: np.ndarray) -> np.ndarray:
 
 def synthetic_observation(params: Params) -> tuple[np.ndarray, np.ndarray, tuple]:
     """A camera-resolution depth + mask of a plate 45 cm away (when no renderer is available)."""
-    cam = params.camera
-    h, w = cam.height, cam.width
-    f = 0.5 * h / np.tan(np.radians(cam.fovy_deg) / 2)
-    v, u = np.mgrid[0:h, 0:w]
-    mask = (abs(u - w / 2) < w / 10) & (abs(v - h / 2) < h / 6)
-    depth = np.where(mask, 0.45 + 0.001 * (u - w / 2), 0.0)
-    return mask, depth, (f, f, w / 2, h / 2)
+    return bench.plate_observation(params)
 
 
 def decision_ms(net, params: Params, mask, depth, intrinsics, pinned: bool = True) -> float:

@@ -114,6 +114,20 @@ def parser(
     return ap
 
 
+def plate_observation(params: Any) -> tuple[Any, Any, tuple[float, float, float, float]]:
+    """A camera-resolution (mask (H, W) bool, depth (H, W) m, (fx, fy, cx, cy)) of a tilted
+    plate 45 cm before the camera: an observation for benchmarks without a renderer."""
+    import numpy as np
+
+    cam = params.camera
+    h, w = cam.height, cam.width
+    f = 0.5 * h / np.tan(np.radians(cam.fovy_deg) / 2)
+    v, u = np.mgrid[0:h, 0:w]
+    mask = (abs(u - w / 2) < w / 10) & (abs(v - h / 2) < h / 6)
+    depth = np.where(mask, 0.45 + 0.001 * (u - w / 2), 0.0)
+    return mask, depth, (f, f, w / 2, h / 2)
+
+
 def emit(result: dict[str, Any]) -> None:
     """Print the benchmark's result as the last stdout line: one JSON object."""
     print(json.dumps(result), flush=True)

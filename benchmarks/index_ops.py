@@ -5,8 +5,8 @@
 * ``ball_over_unpruned``: the ball query with block pruning switched off ÷ with it, at the
   first level (1024 points, 128 centres, the same answer, asserted).
 
-The cloud: :func:`pipeline.bench.plate_observation`'s plate, back-projected, FPS to ``samples.n_points`` as in preprocessing, centred and scaled
-as in the network.  One torch
+The cloud: :func:`pipeline.bench.plate_observation`'s plate, back-projected, FPS to
+``samples.n_points`` as in preprocessing, centred and scaled as in the network.  One torch
 thread, as a decision.  Prints one JSON line::
 
     python benchmarks/index_ops.py

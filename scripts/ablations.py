@@ -22,7 +22,12 @@ Protocols (``--protocol``):
   ΔSR-5 against the full model and against the initial view (``pipeline.metrics.paired_runs``) ->
   ``reports/ablations_results.md``.  A variant whose params file, checkpoint and metrics are
   already there is not rerun (an interrupted run resumes); ``--full-checkpoint`` uses a model
-  already trained with the full settings (``make ablations``: the ``dvc repro train`` one).
+  already trained with the full settings (``make ablations``: the ``dvc repro train`` one), and
+  ``--full-metrics`` that model's ``mvp results`` run on the same params (``make results``'
+  ``metrics/results.json``: its Contact-GraspNet pass is left out of the tables), so the full
+  model is not run again.  ``--tag NAME`` keeps one set of variants apart from another (e.g.
+  one per default): ``models/ablations/NAME/``, ``metrics/ablations/NAME/``,
+  ``reports/ablations_results_NAME.*``.
 * ``evaluate`` (the earlier protocol): one DVC experiment per variant, the ``evaluate`` stage's
   80 + 80 trials, modes below.
 
@@ -44,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shlex
 import subprocess
 import sys
@@ -312,6 +318,37 @@ RESULTS_METRICS = Path("metrics/ablations")  # per variant: its `mvp results` me
 RESULTS_METHODS = "initial,optimized"
 
 
+def result_paths(tag: str | None = None) -> tuple[Path, Path, Path, Path, Path]:
+    """(variants' work folder, their metrics folder, report, report's JSON, figure) of one set
+    of ablations: the defaults above, or for ``tag`` ``models/ablations/<tag>/``,
+    ``metrics/ablations/<tag>/`` and ``reports/ablations_results_<tag>.*``."""
+    if tag is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", tag):
+        raise SystemExit(f"ablations: --tag {tag!r}: use letters, digits, '_' and '-'")
+    sfx = f"_{tag}" if tag else ""
+    return (
+        RESULTS_WORK / tag if tag else RESULTS_WORK,
+        RESULTS_METRICS / tag if tag else RESULTS_METRICS,
+        Path(f"reports/ablations_results{sfx}.md"),
+        Path(f"reports/ablations_results{sfx}.json"),
+        Path(f"reports/figures/ablations_results{sfx}.png"),
+    )
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def _detectors(results: dict[str, dict | None]) -> list[str]:
+    """The detectors with per-trial counts in every variant's run, in the full model's order
+    (a ``make results`` run of the full model also holds Contact-GraspNet's pass)."""
+    runs = [m for m in results.values() if m is not None]
+    return [
+        d for d in runs[0].get("per_trial", {}) if all(d in m.get("per_trial", {}) for m in runs)
+    ]
+
+
 def variant_params(base: dict, settings: dict[str, str], extra: list[str]) -> dict:
     """``base`` (a parsed params.yaml) with the variant's ``model.*`` settings and ``extra``
     ``key=value`` overrides (values parsed as YAML) applied; ``base`` is not modified."""
@@ -342,32 +379,47 @@ def run_results(
     full_checkpoint: Path | None = None,
     samples: Path = Path("data/samples.zarr"),
     optima: Path = Path("data/optima.json"),
+    full_metrics: Path | None = None,
+    tag: str | None = None,
 ) -> tuple[dict[str, dict | None], dict[str, str], dict[str, dict | None]]:
     """Train and evaluate each variant on the ``make results`` protocol, one after another.
+
+    ``full_metrics``: an ``mvp results`` run of the full model on the same params (e.g. ``make
+    results``' ``metrics/results.json``), used instead of running it again; its trials are
+    checked against every variant's when the tables pair them.  ``tag``: keep this set of
+    variants apart (``result_paths``), e.g. one set per default.
 
     Returns (variant -> its results metrics or None, variant -> failure note, variant -> its
     train metrics or None).
     """
+    work_root, metrics_root = result_paths(tag)[:2]
     base = yaml.safe_load(params.read_text()) or {}
     results: dict[str, dict | None] = {}
     notes: dict[str, str] = {}
     train: dict[str, dict | None] = {}
     if not dry:
-        RESULTS_METRICS.mkdir(parents=True, exist_ok=True)
+        metrics_root.mkdir(parents=True, exist_ok=True)
     for vid, settings in variants(only).items():
         t0 = time.perf_counter()
-        work = RESULTS_WORK / vid
+        work = work_root / vid
         if not dry:
             work.mkdir(parents=True, exist_ok=True)
         text = yaml.safe_dump(variant_params(base, settings, extra), sort_keys=True)
-        vparams, metrics = work / "params.yaml", RESULTS_METRICS / f"{vid}.json"
+        vparams, metrics = work / "params.yaml", metrics_root / f"{vid}.json"
         fresh = not _same_file(vparams, text)
         if fresh and not dry:  # other settings than the files there were made with: redo both
             for stale in (work / "mvpnet.pt", work / "train.json", metrics):
                 stale.unlink(missing_ok=True)
             vparams.write_text(text)
         ckpt = work / "mvpnet.pt"
-        if vid == "full" and full_checkpoint is not None:
+        if vid == "full" and full_metrics is not None:
+            train_json = Path("metrics/train.json")
+            if dry:
+                print(f"+ cp {full_metrics} {metrics}", flush=True)
+                continue
+            if not metrics.is_file():
+                _write_atomic(metrics, full_metrics.read_text())
+        elif vid == "full" and full_checkpoint is not None:
             ckpt = full_checkpoint
             train_json = Path("metrics/train.json")
         else:
@@ -416,10 +468,12 @@ def paired_tables(
     train: dict[str, dict | None] | None = None,
     notes: dict[str, str] | None = None,
     bootstrap: int = 4000,
+    figure: str = "figures/ablations_results.png",
 ) -> str:
     """Markdown of the ``results`` protocol: per detector and axis, a row per variant with its
     SR-5 per group, the paired ΔSR-5 against the full model and against the initial view (95 %
     bootstrap intervals over the shared trials), and the test translation error of its training.
+    ``figure``: the forest plot, relative to the report.
     """
     train, notes = train or {}, notes or {}
     full = results.get("full")
@@ -433,8 +487,8 @@ def paired_tables(
     ]
     if full is None:
         return "\n".join([*lines, "", "The full model's run is missing: no paired rows."]) + "\n"
-    lines += ["", "![paired ΔSR-5 against the full model](figures/ablations_results.png)"]
-    dets = [d for d in full.get("per_trial", {})]
+    lines += ["", f"![paired ΔSR-5 against the full model]({figure})"]
+    dets = _detectors(results)
     for det in dets:
         for title, rows in AXES.values():
             lines += [
@@ -494,7 +548,7 @@ def forest_plot(results: dict[str, dict | None], out: Path, bootstrap: int = 400
 
     labels = {vid: label for _, rows in AXES.values() for vid, label, _ in rows}
     vids = [v for v in results if v != "full" and results[v] is not None]
-    dets = list(full.get("per_trial", {}))
+    dets = _detectors(results)
     fig, axes = plt.subplots(
         len(dets), len(GROUPS), figsize=(9, 1.0 + 0.45 * len(vids) * len(dets)), squeeze=False
     )
@@ -558,6 +612,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--only", action="append", default=None, metavar="VARIANT", help="run only these ids"
     )
+    ap.add_argument(
+        "--full-metrics",
+        type=Path,
+        default=None,
+        help="results protocol: the full model's `mvp results` metrics on the same params "
+        "(e.g. metrics/results.json after `make results`), instead of running it again",
+    )
+    ap.add_argument(
+        "--tag",
+        default=None,
+        help="results protocol: keep this set apart, in models/ablations/TAG/, "
+        "metrics/ablations/TAG/ and reports/ablations_results_TAG.*",
+    )
     ap.add_argument("--detector", default="antipodal")
     ap.add_argument("--results", type=Path, default=Path("reports/ablations.json"))
     ap.add_argument("--report", type=Path, default=Path("reports/ablations.md"))
@@ -586,25 +653,41 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def main_results(a: argparse.Namespace) -> int:
-    results_json = Path("reports/ablations_results.json")
-    report = Path("reports/ablations_results.md")
+    _, metrics_root, report, results_json, figure = result_paths(a.tag)
     if a.report_only:
         saved = json.loads(results_json.read_text())
         results = {
-            vid: json.loads((RESULTS_METRICS / f"{vid}.json").read_text())
-            if (RESULTS_METRICS / f"{vid}.json").is_file()
+            vid: json.loads((metrics_root / f"{vid}.json").read_text())
+            if (metrics_root / f"{vid}.json").is_file()
             else None
             for vid in saved["variants"]
         }
         train, notes = saved["train"], saved.get("notes", {})
     else:
-        if a.full_checkpoint is not None and not a.full_checkpoint.is_file():
-            raise SystemExit(f"ablations: --full-checkpoint {a.full_checkpoint}: no such file")
-        results, notes, train = run_results(a.extra, a.dry_run, a.only, a.params, a.full_checkpoint)
+        for flag, path in (
+            ("--full-checkpoint", a.full_checkpoint),
+            ("--full-metrics", a.full_metrics),
+        ):
+            if path is not None and not path.is_file():
+                raise SystemExit(f"ablations: {flag} {path}: no such file")
+        if a.full_metrics is not None:
+            try:
+                per_trial = json.loads(a.full_metrics.read_text()).get("per_trial")
+            except (json.JSONDecodeError, AttributeError):
+                per_trial = None
+            if not per_trial:
+                raise SystemExit(
+                    f"ablations: --full-metrics {a.full_metrics}: not an `mvp results` metrics "
+                    "file with per-trial counts; run `make results` or drop the flag"
+                )
+        results, notes, train = run_results(
+            a.extra, a.dry_run, a.only, a.params, a.full_checkpoint,
+            full_metrics=a.full_metrics, tag=a.tag,
+        )  # fmt: skip
         if a.dry_run:
             return 0
     try:
-        md = paired_tables(results, train, notes)
+        md = paired_tables(results, train, notes, figure=f"figures/{figure.name}")
     except MvpError as err:
         raise SystemExit(f"ablations: {err}") from None
     slim = {
@@ -615,7 +698,7 @@ def main_results(a: argparse.Namespace) -> int:
         json.dumps({"variants": list(results), "train": slim, "notes": notes}, indent=1)
     )
     report.write_text(md)
-    fig = forest_plot(results, Path("reports/figures/ablations_results.png"))
+    fig = forest_plot(results, figure)
     print(
         f"ablations: {sum(v is not None for v in results.values())}/{len(results)} variants "
         f"-> {report}" + (f", {fig}" if fig else "")

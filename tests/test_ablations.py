@@ -326,3 +326,58 @@ def test_results_protocol_report_only_and_dry_run(tmp_path, monkeypatch, capsys)
     assert rows["w/o PointNet++"] == ["–"] * 7
     fig = tmp_path / "reports/figures/ablations_results.png"
     assert fig.is_file() and fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_results_protocol_takes_the_full_run_from_make_results_and_a_tag(tmp_path, monkeypatch):
+    """``--full-metrics``: the full model is not run again, its ``make results`` metrics (with a
+    Contact-GraspNet pass the variants lack) pair with the variants on the shared detectors;
+    ``--tag``: the set lands in its own folders and report, the untagged one untouched."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "params.yaml").write_text("seed: 0\nmodel: {width: 128}\n")
+    (tmp_path / "metrics").mkdir()
+    (tmp_path / "metrics" / "train.json").write_text(json.dumps({"test": {"trans_err_cm": 5.0}}))
+    full = paired_metrics(1)
+    full["per_trial"]["contact_graspnet"] = {"similar": full["per_trial"]["tsdf"]["similar"]}
+    (tmp_path / "metrics" / "results.json").write_text(json.dumps(full))
+    (tmp_path / "reports").mkdir()
+    (tmp_path / "reports" / "ablations_results.md").write_text("the untagged set\n")
+    calls: list[list[str]] = []
+
+    def fake_run(cmd, dry):
+        calls.append(cmd)
+        out = Path(cmd[cmd.index("--metrics") + 1])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if cmd[1] == "train":
+            Path(cmd[cmd.index("--model-out") + 1]).write_bytes(b"ck")
+            out.write_text(json.dumps({"test": {"trans_err_cm": 9.0}}))
+        else:
+            out.write_text(json.dumps(paired_metrics(0)))
+        return subprocess.CompletedProcess(cmd, 0)
+
+    monkeypatch.setattr(abl, "_run", fake_run)
+    argv = ["--protocol", "results", "--full-metrics", "metrics/results.json", "--tag", "bv"]
+    assert abl.main([*argv, "--only", "mask_only", "--only", "full"]) == 0
+    assert [c[1] for c in calls] == ["train", "results"]  # the variant only
+    assert calls[0][calls[0].index("--model-out") + 1] == "models/ablations/bv/mask_only/mvpnet.pt"
+    saved = json.loads((tmp_path / "metrics/ablations/bv/full.json").read_text())
+    assert saved == full
+    md = (tmp_path / "reports/ablations_results_bv.md").read_text()
+    assert "figures/ablations_results_bv.png" in md and "contact_graspnet" not in md
+    assert md.count("| Variant | Similar SR-5 | Δ vs full |") == 6  # antipodal and tsdf only
+    rows = table_rows(md, "Tables II-III) — antipodal")
+    assert rows["Point Cloud + Mask (Ours)"][-1] == "5.0" and rows["w/o Point Cloud"][-1] == "9.0"
+    assert rows["w/o Point Cloud"][1].startswith("-")  # the variant gains nothing, full does
+    assert (tmp_path / "reports/figures/ablations_results_bv.png").is_file()
+    assert (tmp_path / "reports/ablations_results.md").read_text() == "the untagged set\n"
+    assert not (tmp_path / "metrics/ablations/full.json").exists()
+    # the report alone, from the tagged set's files
+    assert abl.main(["--protocol", "results", "--tag", "bv", "--report-only"]) == 0
+    assert (tmp_path / "reports/ablations_results_bv.md").read_text() == md
+    # bad input: one message naming the flag, nothing written
+    (tmp_path / "bad.json").write_text("{}")
+    for flag, path in (("--full-metrics", "bad.json"), ("--full-metrics", "none.json")):
+        with pytest.raises(SystemExit, match=flag):
+            abl.main(["--protocol", "results", flag, path, "--tag", "other"])
+    with pytest.raises(SystemExit, match="--tag"):
+        abl.main(["--protocol", "results", "--tag", "../x"])
+    assert not (tmp_path / "metrics/ablations/other").exists()

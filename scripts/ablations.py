@@ -417,8 +417,9 @@ def run_results(
             if dry:
                 print(f"+ cp {full_metrics} {metrics}", flush=True)
                 continue
-            if not metrics.is_file():
-                _write_atomic(metrics, full_metrics.read_text())
+            text_full = full_metrics.read_text()
+            if not _same_file(metrics, text_full):  # always the file named, never a stale copy
+                _write_atomic(metrics, text_full)
         elif vid == "full" and full_checkpoint is not None:
             ckpt = full_checkpoint
             train_json = Path("metrics/train.json")

@@ -218,6 +218,24 @@ def paired_metrics(shift: int, n: int = 120) -> dict:
     return out
 
 
+def fake_runner(calls: list[list[str]], shift: int):
+    """A stand-in for ``abl._run``: records each command and writes what ``mvp train`` (a
+    checkpoint, test error 9 cm) or ``mvp results`` (``paired_metrics(shift)``) would."""
+
+    def fake_run(cmd, dry):
+        calls.append(cmd)
+        out = Path(cmd[cmd.index("--metrics") + 1])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if cmd[1] == "train":
+            Path(cmd[cmd.index("--model-out") + 1]).write_bytes(b"ck")
+            out.write_text(json.dumps({"test": {"trans_err_cm": 9.0}}))
+        else:
+            out.write_text(json.dumps(paired_metrics(shift)))
+        return subprocess.CompletedProcess(cmd, 0)
+
+    return fake_run
+
+
 def test_variant_params_apply_the_model_settings_and_extras():
     base = {"seed": 0, "model": {"width": 128}, "train": {"epochs": 8}}
     out = abl.variant_params(base, abl.variants()["mask_only"], ["train.epochs=2", "++x.y=[1, 2]"])
@@ -264,19 +282,7 @@ def test_results_protocol_runs_trains_and_resumes(tmp_path, monkeypatch):
     (tmp_path / "metrics").mkdir()
     (tmp_path / "metrics" / "train.json").write_text(json.dumps({"test": {"trans_err_cm": 5.0}}))
     calls: list[list[str]] = []
-
-    def fake_run(cmd, dry):
-        calls.append(cmd)
-        out = Path(cmd[cmd.index("--metrics") + 1])
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if cmd[1] == "train":
-            Path(cmd[cmd.index("--model-out") + 1]).write_bytes(b"ck")
-            out.write_text(json.dumps({"test": {"trans_err_cm": 9.0}}))
-        else:
-            out.write_text(json.dumps(paired_metrics(1)))
-        return subprocess.CompletedProcess(cmd, 0)
-
-    monkeypatch.setattr(abl, "_run", fake_run)
+    monkeypatch.setattr(abl, "_run", fake_runner(calls, shift=1))
     only = ["mask_only", "full"]
     results, notes, train = abl.run_results([], False, only, Path("params.yaml"), full_ck)
     assert [c[1] for c in calls] == ["train", "results", "results"]
@@ -342,19 +348,7 @@ def test_results_protocol_takes_the_full_run_from_make_results_and_a_tag(tmp_pat
     (tmp_path / "reports").mkdir()
     (tmp_path / "reports" / "ablations_results.md").write_text("the untagged set\n")
     calls: list[list[str]] = []
-
-    def fake_run(cmd, dry):
-        calls.append(cmd)
-        out = Path(cmd[cmd.index("--metrics") + 1])
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if cmd[1] == "train":
-            Path(cmd[cmd.index("--model-out") + 1]).write_bytes(b"ck")
-            out.write_text(json.dumps({"test": {"trans_err_cm": 9.0}}))
-        else:
-            out.write_text(json.dumps(paired_metrics(0)))
-        return subprocess.CompletedProcess(cmd, 0)
-
-    monkeypatch.setattr(abl, "_run", fake_run)
+    monkeypatch.setattr(abl, "_run", fake_runner(calls, shift=0))
     argv = ["--protocol", "results", "--full-metrics", "metrics/results.json", "--tag", "bv"]
     assert abl.main([*argv, "--only", "mask_only", "--only", "full"]) == 0
     assert [c[1] for c in calls] == ["train", "results"]  # the variant only
@@ -370,6 +364,14 @@ def test_results_protocol_takes_the_full_run_from_make_results_and_a_tag(tmp_pat
     assert (tmp_path / "reports/figures/ablations_results_bv.png").is_file()
     assert (tmp_path / "reports/ablations_results.md").read_text() == "the untagged set\n"
     assert not (tmp_path / "metrics/ablations/full.json").exists()
+    # another --full-metrics file with the same params: the copy follows it
+    full2 = paired_metrics(2)
+    (tmp_path / "metrics" / "results2.json").write_text(json.dumps(full2))
+    argv2 = ["--protocol", "results", "--full-metrics", "metrics/results2.json", "--tag", "bv"]
+    assert abl.main([*argv2, "--only", "mask_only", "--only", "full"]) == 0
+    assert json.loads((tmp_path / "metrics/ablations/bv/full.json").read_text()) == full2
+    assert abl.main([*argv, "--only", "mask_only", "--only", "full"]) == 0
+    md = (tmp_path / "reports/ablations_results_bv.md").read_text()
     # the report alone, from the tagged set's files
     assert abl.main(["--protocol", "results", "--tag", "bv", "--report-only"]) == 0
     assert (tmp_path / "reports/ablations_results_bv.md").read_text() == md

@@ -60,6 +60,7 @@ from typing import Any
 import yaml
 
 from pipeline.errors import MvpError
+from pipeline.io import atomic_file
 from pipeline.metrics import PairedDiff, paired_runs
 from pipeline.model.registry import DEFAULT_POINT_ENCODERS, POINT_ENCODER_SETS
 
@@ -334,12 +335,6 @@ def result_paths(tag: str | None = None) -> tuple[Path, Path, Path, Path, Path]:
     )
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def _detectors(results: dict[str, dict | None]) -> list[str]:
     """The detectors with per-trial counts in every variant's run, in the full model's order
     (a ``make results`` run of the full model also holds Contact-GraspNet's pass)."""
@@ -419,7 +414,8 @@ def run_results(
                 continue
             text_full = full_metrics.read_text()
             if not _same_file(metrics, text_full):  # always the file named, never a stale copy
-                _write_atomic(metrics, text_full)
+                with atomic_file(metrics) as tmp:
+                    tmp.write_text(text_full)
         elif vid == "full" and full_checkpoint is not None:
             ckpt = full_checkpoint
             train_json = Path("metrics/train.json")

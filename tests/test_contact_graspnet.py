@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -219,3 +220,76 @@ def test_quality_function_scores_views_in_unit_range():
         np.testing.assert_array_equal(s, fn(view, np.random.default_rng(0), cfg))
     empty = StoredView("box", 1, np.zeros((0, 3), np.float32), sp, pose, attrs)
     assert fn(empty, np.random.default_rng(0), cfg).tolist() == [0.0, 0.0]
+
+
+def _fps_clouds():
+    """Clouds for the sampler: a blob, a regular grid (many equal distances), integer-valued
+    points (duplicates), one smaller than N_CONTACTS (ratio 1) and a rendered scene."""
+    rng = np.random.default_rng(0)
+    grid = np.stack(np.meshgrid(np.arange(40), np.arange(40), np.arange(8)), -1).reshape(-1, 3)
+    depth, _, _, _, _, _ = box_view(20.0, 30.0)
+    from pipeline.sim.camera import backproject
+
+    yield (rng.normal(size=(15_000, 3)) * 0.1).astype(np.float32)
+    yield (grid * 0.005).astype(np.float32)
+    yield (rng.integers(0, 25, size=(6_000, 3)) * 0.01).astype(np.float32)
+    yield (rng.normal(size=(1_500, 3)) * 0.05).astype(np.float32)
+    yield backproject(depth, intrinsics(), depth > 0).astype(np.float32)
+
+
+@needs_cgn
+def test_contact_sample_is_torch_clusters_fps():
+    """The numba sampler gives torch-cluster's indices, start included, and draws rand() once."""
+    import torch
+    from torch_geometric.nn import fps
+
+    libc = C._libc()
+    for seed, pts in enumerate(_fps_clouds()):
+        libc.srand(seed)
+        ratio = min(1.0, C.N_CONTACTS / len(pts))
+        batch = torch.zeros(len(pts), dtype=torch.int64)
+        ref = fps(torch.from_numpy(pts), batch, ratio=ratio, random_start=True).numpy()
+        after_ref = libc.rand()
+        libc.srand(seed)
+        got = C.contact_sample(pts)
+        assert libc.rand() == after_ref  # the network's own samplings see the same numbers
+        np.testing.assert_array_equal(got, ref)
+
+
+@needs_cgn
+def test_build_6d_grasps_equals_the_packages_loop():
+    import torch
+
+    model = C.load_model()
+    package = type(model).build_6d_grasps  # the unbound original, loop and all
+    g = torch.Generator().manual_seed(0)
+    for n in (1, 7, 2048):
+        z1 = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=1)
+        z2 = torch.randn(n, 3, generator=g)
+        z2 = z2 - torch.sum(z1 * z2, dim=-1, keepdim=True) * z1  # as the network's forward
+        z2 = z2 / torch.linalg.norm(z2, dim=1, keepdim=True)
+        w = torch.rand(n, 1, generator=g) * 0.08
+        c = torch.randn(n, 3, generator=g) * 0.2
+        with warnings.catch_warnings():  # the package's torch.cross without dim=
+            warnings.simplefilter("ignore", UserWarning)
+            want = package(model, c, z1, z2, w, C.TCP_DEPTH_M)
+        got = model.build_6d_grasps(c, z1, z2, w, C.TCP_DEPTH_M)
+        assert torch.equal(got, want), (got - want).abs().max()
+
+
+@needs_cgn
+def test_large_buffers_are_reused_not_remapped():
+    """After load_model, a 70 MB tensor allocated again comes from the heap: no fresh pages."""
+    import resource
+
+    import torch
+
+    if getattr(C._libc(), "mallopt", None) is None:
+        pytest.skip("not glibc")
+    C.load_model()
+    torch.ones(2048 * 64 * 128)  # allocated and freed once
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(3):
+        torch.ones(2048 * 64 * 128)
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    assert faults < 2_000, faults  # a fresh mapping each time: 3 x 16 384 pages

@@ -141,6 +141,7 @@ def test_fps_is_fpsamples_exact_sequence_ties_included(threads):
     highest index), which chose every trained checkpoint's centroids: on clouds with duplicate
     points and on grids full of equal distances, at batch 1 and in parallel over a batch."""
     import fpsample  # a locked dependency (preprocessing's bucket FPS): never skipped
+
     rng = np.random.default_rng(3)
     clouds = []
     for t in range(24):

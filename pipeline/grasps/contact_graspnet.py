@@ -29,6 +29,14 @@ the C library's ``rand()`` (torch-cluster's ``fps_cpu.cpp``), so every call seed
 (``srand``) and a forked torch generator from ``rng``, and runs on one torch thread (a reduction
 split over threads may round differently): the same seed gives the same grasps whatever the
 process or worker count.  The package's prints are silenced.
+
+Speed (docs/contact_graspnet.md, "Cost"; ``benchmarks/cgn.py``).  Three things around the
+network, none of which changes a bit of its output: the contact points are sampled by a numba
+kernel with torch-cluster's exact rule (:func:`contact_sample`) instead of its per-step ATen
+loop; the hand poses are built in one vectorised pass instead of the package's per-grasp Python
+loop (:func:`build_6d_grasps`, bound over the package's method on the loaded model); and glibc
+is told to keep large freed buffers in the heap (:func:`keep_large_buffers`), so the first
+set-abstraction layer's ~70 MB activations stop page-faulting on every call.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import types
 from typing import Any
 
 import numpy as np
@@ -119,7 +128,113 @@ def load_model() -> Any:
         state = torch.load(str(ckpt), map_location="cpu", weights_only=False)
         model.load_state_dict(state["state_dict"])
     model.eval()
+    model.build_6d_grasps = types.MethodType(build_6d_grasps, model)  # same output, no loop
+    keep_large_buffers()
     return model
+
+
+#: glibc's mallopt parameters (malloc.h)
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+#: freed blocks up to this size stay in the process's heap for the next call (bytes)
+HEAP_KEEP_BYTES = 1 << 30
+
+
+def keep_large_buffers() -> None:
+    """Let glibc reuse the network's large activations instead of mapping them afresh.
+
+    glibc serves a block above its mmap threshold (which adapts up to 32 MB) with a fresh
+    ``mmap`` and unmaps it when freed.  The first set-abstraction layer's activations are
+    2048 x 64 neighbours x up to 128 channels of float32 (about 70 MB each), so every call
+    mapped them anew and the kernel zeroed each page on first touch: 180 000-375 000 minor page
+    faults a view, measured with ``getrusage``.  With both thresholds raised they are reused
+    from the heap (a few faults a view): the same arithmetic on buffers that torch aligns to 64
+    bytes either way, so the same results, and a resident set that stays at its peak (about
+    1 GB per process) instead of shrinking between calls.  Not glibc (no ``mallopt``): left as it
+    is."""
+    mallopt = getattr(_libc(), "mallopt", None)
+    if mallopt is None:
+        return
+    mallopt(M_MMAP_THRESHOLD, HEAP_KEEP_BYTES)
+    mallopt(M_TRIM_THRESHOLD, HEAP_KEEP_BYTES)
+
+
+def build_6d_grasps(self, contact_pts, z1, z2, w, gripper_depth=0.1034, width_labels=None):
+    """cgn-pytorch's ``CGN.build_6d_grasps`` without its Python loop over the grasps.
+
+    The same operations in the same order, on all rows at once: closing axis ``x`` = the
+    normalised baseline direction, approach ``z`` = the baseline-orthogonal part of ``z2``, both
+    normalised again, ``y = z x x`` normalised, origin ``c - d z + (w/2) x``.  Equal to the
+    package's loop to the last bit (``tests/test_contact_graspnet.py``); 2048 grasps take ~3 ms
+    instead of ~0.3 s.  ``width_labels`` is unused, as in the package."""
+    import torch
+
+    base_dirs = z1 / torch.linalg.norm(z1, dim=1)[:, None]
+    inner = torch.sum(base_dirs * z2, dim=1)
+    approach_dirs = (z2 - inner[:, None] * base_dirs) / torch.linalg.norm(z2, dim=1)[:, None]
+    x = base_dirs / torch.linalg.norm(base_dirs, dim=1, keepdim=True)
+    z = approach_dirs / torch.linalg.norm(approach_dirs, dim=1, keepdim=True)
+    y = torch.linalg.cross(z, x, dim=1)
+    grasps = torch.zeros((len(x), 4, 4), dtype=x.dtype, device=self.device)
+    grasps[:, :3, 0] = x
+    grasps[:, :3, 1] = y / torch.linalg.norm(y, dim=1, keepdim=True)
+    grasps[:, :3, 2] = z
+    grasps[:, :3, 3] = contact_pts - gripper_depth * z + (w / 2) * x
+    grasps[:, 3, 3] = 1.0
+    return grasps
+
+
+def contact_sample(points: np.ndarray) -> np.ndarray:
+    """The network's contact points: (K,) int64 indices into ``points`` (N, 3) float32.
+
+    What torch-cluster's ``fps(ratio=min(1, N_CONTACTS / N), random_start=True)`` returns, by
+    its own rule (``csrc/cpu/fps_cpu.cpp``): K = ceil(float32(N) * float32(ratio)); the start is
+    ``rand() % N`` from the C library (one draw, so the network's later samplings draw the same
+    numbers after it); then each step takes the first index of the largest distance to the
+    points chosen, distances in float32 as ``((dx*dx + dy*dy) + dz*dz)``.  torch-cluster runs
+    each step as ATen ops (0.3-0.7 s for 15 000 -> 2048 points); this numba kernel gives the
+    same indices (``tests/test_contact_graspnet.py``) in a tenth of that."""
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    N = len(pts)
+    ratio = min(1.0, N_CONTACTS / N)
+    k = int(np.ceil(np.float32(N) * np.float32(ratio)))
+    start = int(_libc().rand()) % N
+    out = np.empty(k, dtype=np.int64)
+    _fps_kernel()(pts[:, 0].copy(), pts[:, 1].copy(), pts[:, 2].copy(), out, start)
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def _fps_kernel() -> Any:
+    """The compiled loop of :func:`contact_sample` (numba is imported and the kernel compiled on
+    first use, about 0.5 s, so importing this module stays light)."""
+    import numba
+
+    # no fastmath: contraction to FMA or reassociation would round the distances differently
+    @numba.njit(nogil=True, error_model="numpy")
+    def fps(x, y, z, out, start):  # pragma: no cover (compiled)
+        N, k = x.shape[0], out.shape[0]
+        d = np.empty(N, np.float32)
+        cx, cy, cz = x[start], y[start], z[start]
+        best, m = 0, np.float32(-1.0)
+        for j in range(N):
+            dx, dy, dz = x[j] - cx, y[j] - cy, z[j] - cz
+            d[j] = dx * dx + dy * dy + dz * dz
+            if d[j] > m:  # strictly: the first index of the maximum, as torch's argmax
+                best, m = j, d[j]
+        out[0] = start
+        for i in range(1, k):
+            out[i] = best
+            cx, cy, cz = x[best], y[best], z[best]
+            best, m = 0, np.float32(-1.0)
+            for j in range(N):
+                dx, dy, dz = x[j] - cx, y[j] - cy, z[j] - cz
+                v = min(d[j], dx * dx + dy * dy + dz * dz)
+                d[j] = v
+                if v > m:
+                    best, m = j, v
+        return out
+
+    return fps
 
 
 def _check_cloud(points: np.ndarray, obj_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +274,6 @@ def _network(points: np.ndarray, seed: int) -> tuple[np.ndarray, ...]:
     import torch
 
     model = load_model()
-    _, (_, fps) = _modules()
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -168,7 +282,7 @@ def _network(points: np.ndarray, seed: int) -> tuple[np.ndarray, ...]:
             _libc().srand(seed % 2**32)  # torch-cluster's fps draws its random start with rand()
             pos = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
             batch = torch.zeros(len(pos), dtype=torch.int64)
-            idx = fps(pos, batch, ratio=min(1.0, N_CONTACTS / len(pos)), random_start=True)
+            idx = torch.from_numpy(contact_sample(points))  # torch-cluster's fps, faster
             contacts, poses, logits, _, _, _ = model(
                 pos[:, 3:],
                 pcd_poses=pos,

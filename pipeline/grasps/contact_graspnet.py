@@ -164,8 +164,8 @@ def build_6d_grasps(self, contact_pts, z1, z2, w, gripper_depth=0.1034, width_la
     The same operations in the same order, on all rows at once: closing axis ``x`` = the
     normalised baseline direction, approach ``z`` = the baseline-orthogonal part of ``z2``, both
     normalised again, ``y = z x x`` normalised, origin ``c - d z + (w/2) x``.  Equal to the
-    package's loop to the last bit (``tests/test_contact_graspnet.py``); 2048 grasps take ~3 ms
-    instead of ~0.3 s.  ``width_labels`` is unused, as in the package."""
+    package's loop to the last bit (``tests/test_contact_graspnet.py``); 2048 grasps take ~1 ms
+    instead of 0.3-0.5 s.  ``width_labels`` is unused, as in the package."""
     import torch
 
     base_dirs = z1 / torch.linalg.norm(z1, dim=1)[:, None]
@@ -191,8 +191,8 @@ def contact_sample(points: np.ndarray) -> np.ndarray:
     ``rand() % N`` from the C library (one draw, so the network's later samplings draw the same
     numbers after it); then each step takes the first index of the largest distance to the
     points chosen, distances in float32 as ``((dx*dx + dy*dy) + dz*dz)``.  torch-cluster runs
-    each step as ATen ops (0.3-0.7 s for 15 000 -> 2048 points); this numba kernel gives the
-    same indices (``tests/test_contact_graspnet.py``) in a tenth of that."""
+    each step as ATen ops (0.5-0.9 s for 15 000-20 000 -> 2048 points); this numba kernel gives
+    the same indices (``tests/test_contact_graspnet.py``) in a tenth of that."""
     pts = np.ascontiguousarray(points, dtype=np.float32)
     N = len(pts)
     ratio = min(1.0, N_CONTACTS / N)

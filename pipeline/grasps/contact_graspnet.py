@@ -145,12 +145,13 @@ def keep_large_buffers() -> None:
     glibc serves a block above its mmap threshold (which adapts up to 32 MB) with a fresh
     ``mmap`` and unmaps it when freed.  The first set-abstraction layer's activations are
     2048 x 64 neighbours x up to 128 channels of float32 (about 70 MB each), so every call
-    mapped them anew and the kernel zeroed each page on first touch: 180 000-375 000 minor page
-    faults a view, measured with ``getrusage``.  With both thresholds raised they are reused
-    from the heap (a few faults a view): the same arithmetic on buffers that torch aligns to 64
-    bytes either way, so the same results, and a resident set that stays at its peak (about
-    1 GB per process) instead of shrinking between calls.  Not glibc (no ``mallopt``): left as it
-    is."""
+    mapped them anew and the kernel zeroed each page on first touch: about 80 000 minor page
+    faults a view on idle cores and 530 000 on busy ones (``benchmarks/cgn.py``, from
+    ``getrusage``).  With both thresholds raised they are reused from the heap (about 15 000
+    faults a view remain, from other allocations): the same arithmetic on buffers that torch
+    aligns to 64 bytes either way, so the same results, and a resident set that stays at its
+    peak (about 1.4 GB per evaluation worker) instead of shrinking between calls.  Not glibc (no
+    ``mallopt``): left as it is."""
     mallopt = getattr(_libc(), "mallopt", None)
     if mallopt is None:
         return

@@ -189,6 +189,25 @@ def test_box_arrays_match_gripper():
         np.testing.assert_allclose(h[i], [b.half for b in boxes], atol=1e-12)
 
 
+@pytest.mark.parametrize(("seed", "P"), [(0, 0), (1, 7), (2, 64), (3, 65), (4, 700)])
+def test_points_in_boxes_matches_numpy_reference(seed, P):
+    """The compiled box test gives numpy's float32 answer, boundaries and chunks included."""
+    rng = np.random.default_rng(seed)
+    G = 40
+    poses = np.tile(np.eye(4), (G, 1, 1))
+    poses[:, :3, :3] = Rotation.random(G, random_state=seed).as_matrix()
+    poses[:, :3, 3] = rng.uniform(-0.1, 0.1, (G, 3))
+    centres, halves = collision.box_arrays(rng.uniform(0.0, 0.08, G))
+    pts = rng.uniform(-0.25, 0.25, (P, 3))
+    if P:  # a corner of grasp 0's first box, exactly (the <= boundary)
+        corner = centres[0, 0] + halves[0, 0]
+        pts[-1] = poses[0, :3, :3] @ corner + poses[0, :3, 3]
+    got = collision.points_in_boxes(pts, poses, centres, halves)
+    want = collision.points_in_boxes_reference(pts, poses, centres, halves)
+    np.testing.assert_array_equal(got, want)
+    assert got.dtype == bool and got.shape == (G,)
+
+
 def test_empty_and_bad_input():
     rng = np.random.default_rng(0)
     assert len(antipodal.detect(np.zeros((0, 3)), np.zeros((0, 3)), rng, CFG)) == 0

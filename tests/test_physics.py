@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -194,3 +196,64 @@ def test_bad_inputs_raise_mvp_error():
     physics.add_gripper(spec)
     with pytest.raises(MvpError, match="once"):
         physics.add_gripper(spec)
+
+
+def test_chunk_checks_match_numpy_specification(monkeypatch):
+    """The compiled chunk-end checks give the numpy specification's answers at every chunk end
+    of grasps that lift, hit a wall, hit the table and close on nothing, and on random contact
+    sets (penetrating or not, object/hand on either side)."""
+    seen = {"chunks": 0, "hits": 0, "both": 0}
+    raw_step = mujoco.mj_step
+
+    def check(model, data):
+        h = physics._handles(model, OBJ)
+        pairs = physics._contacts(data)
+        for allow in (False, True):
+            want = physics._hand_hits_scene(h, pairs, allow)
+            assert physics._hits_scene_now(data, h, allow) == want
+            seen["hits"] += want
+        both = physics._both_fingers_on_object(h, pairs)
+        assert physics._both_fingers_now(data, h) == both
+        seen["both"] += both
+        n = data.ncon
+        g = data.contact.geom[:n]
+        hit = (h.is_hand_geom[g] & h.is_obj_geom[g[:, ::-1]]).any(axis=1)
+        assert list(
+            physics._hand_object_contacts(data.contact.geom, n, h.is_hand_geom, h.is_obj_geom)
+        ) == list(np.flatnonzero(hit))
+        seen["chunks"] += 1
+
+    def stepped(model, data, nstep=1):
+        raw_step(model, data, nstep=nstep)
+        check(model, data)
+
+    monkeypatch.setattr(mujoco, "mj_step", stepped)
+    for walls, z, width in (
+        (False, GRASP_Z, 0.07),
+        (True, GRASP_Z, 0.07),
+        (False, TABLE_TOP + 0.01, 0.07),
+        (False, GRASP_Z + 0.2, 0.07),
+    ):
+        model, data = make_scene(walls=walls)
+        physics.execute_grasp(model, data, top_down(0, 0, z), width, CFG, OBJ)
+    assert seen["chunks"] > 100 and seen["hits"] > 0 and seen["both"] > 0
+
+    model, data = make_scene()
+    h0 = physics._handles(model, OBJ)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        n = int(rng.integers(0, 12))
+        geom = rng.integers(0, model.ngeom, (n, 2)).astype(np.int32)
+        dist = rng.choice([-0.01, 0.0, 0.002, np.nan], n)
+        h = dataclasses.replace(
+            h0,
+            is_hand_geom=rng.random(model.ngeom) < 0.4,
+            is_obj_geom=rng.random(model.ngeom) < 0.3,
+            finger_geoms=tuple(int(x) for x in rng.integers(0, model.ngeom, 2)),
+        )
+        pairs = geom[dist <= 0.0]
+        for allow in (False, True):
+            got = physics._hits_scene_kernel(geom, dist, n, h.is_hand_geom, h.is_obj_geom, allow)
+            assert got == physics._hand_hits_scene(h, pairs, allow)
+        got = physics._both_fingers_kernel(geom, dist, n, h.is_obj_geom, *h.finger_geoms)
+        assert got == physics._both_fingers_on_object(h, pairs)

@@ -10,7 +10,12 @@ import pytest
 from pipeline.errors import MvpError
 from pipeline.geometry import look_at
 from pipeline.grasps import gripper
-from pipeline.grasps.tsdf_detector import _box_corners, _swept_boxes, detect_tsdf
+from pipeline.grasps.tsdf_detector import (
+    _box_corners,
+    _swept_boxes,
+    _swept_boxes_reference,
+    detect_tsdf,
+)
 
 TABLE_TOP = 0.40
 BOX_CENTRE = np.array([0.0, 0.0, TABLE_TOP + 0.025])
@@ -163,12 +168,51 @@ def test_fused_voxels_sit_on_the_observed_surface():
 
 
 def test_box_test_matches_naive_reference():
-    from pipeline.grasps.tsdf_detector import _inside_any, _inside_any_naive
+    from pipeline.grasps.tsdf_detector import _inside_any, _inside_any_naive, _inside_any_numpy
 
     rng = np.random.default_rng(1)
     local = rng.uniform(-0.12, 0.12, (6, 40, 3)).astype(np.float32)
     c, h = _swept_boxes(rng.uniform(0.02, 0.08, 6))
     np.testing.assert_array_equal(_inside_any(local, c, h), _inside_any_naive(local, c, h))
+    # points on the faces (strict <: outside), one float32 step inside, and more points than
+    # one compiled chunk (collision.CHUNK), with the only hit in the last chunk
+    on_face = np.broadcast_to((c[:, 2] + h[:, 2]).astype(np.float32)[:, None], (6, 150, 3))
+    face = np.array(on_face)
+    inward = np.nextafter(face, np.float32(0.0))
+    inward[:3, :-1] = 9.0  # grasps 0-2: only the last point can hit
+    for pts in (face, inward):
+        got = _inside_any(pts, c, h)
+        np.testing.assert_array_equal(got, _inside_any_naive(pts, c, h))
+        np.testing.assert_array_equal(got, _inside_any_numpy(pts, c, h))
+    assert not _inside_any(face, c, h).any()
+
+
+def test_swept_boxes_equal_hand_boxes():
+    """The vectorised boxes are hand_boxes' values to the last bit (clip included)."""
+    widths = np.array([-0.01, 0.0, 1e-9, 0.013, 0.0375, 0.08, 0.2])
+    c, h = _swept_boxes(widths)
+    np.testing.assert_array_equal(c, _swept_boxes_reference(widths)[0])
+    np.testing.assert_array_equal(h, _swept_boxes_reference(widths)[1])
+    for g, w in enumerate(widths):
+        for k, box in enumerate(gripper.hand_boxes(float(w))):
+            sw = gripper.swept(box)
+            assert tuple(c[g, k]) == sw.center and tuple(h[g, k]) == sw.half
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_candidate_frames_match_loop(seed):
+    from pipeline.grasps.tsdf_detector import _candidate_frames, _candidate_frames_reference
+
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(200, 3)) * rng.uniform(0.005, 0.06, 3) + rng.uniform(-0.2, 0.2, 3)
+    centroid = pts.mean(axis=0)
+    axes = np.linalg.svd(pts - centroid, full_matrices=False)[2].T
+    extent = np.ptp((pts - centroid) @ axes, axis=0)
+    got = _candidate_frames(centroid, axes, extent, np.random.default_rng(seed + 10))
+    want = _candidate_frames_reference(centroid, axes, extent, np.random.default_rng(seed + 10))
+    for a, b in zip(got, want, strict=True):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
 
 
 def test_bad_inputs_raise():

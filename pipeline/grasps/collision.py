@@ -7,6 +7,7 @@ Everything here is vectorised over grasps and points: a detector calls it once p
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from pipeline.grasps import gripper
@@ -54,7 +55,8 @@ def points_in_boxes(
 
     points: (P, 3) in frame F; poses: (G, 4, 4) grasp frames in F; centres, halves: (G, B, 3)
     boxes in each grasp frame.  Returns (G,) bool.  float32, one batched matmul for the
-    (G, 3, P) local coordinates, then three comparisons per box on contiguous (G, P) slabs.
+    (G, 3, P) local coordinates (numpy), then a compiled loop that stops at each grasp's first
+    chunk of points with one inside a box, with the comparisons of :func:`points_in_boxes_reference` in float32.
     """
     G, P = len(poses), len(points)
     if G == 0 or P == 0:
@@ -62,15 +64,65 @@ def points_in_boxes(
     Rt = np.transpose(poses[:, :3, :3], (0, 2, 1)).astype(np.float32)  # (G, 3, 3) grasp <- F
     t = poses[:, :3, 3].astype(np.float32)
     local = Rt @ np.asarray(points, dtype=np.float32).T[None] - (Rt @ t[:, :, None])  # (G,3,P)
+    hit = np.empty(G, dtype=bool)
+    _any_inside_kernel(
+        np.ascontiguousarray(local, dtype=np.float32),
+        np.ascontiguousarray(centres, dtype=np.float32),
+        np.ascontiguousarray(halves, dtype=np.float32),
+        hit,
+    )
+    return hit
+
+
+def points_in_boxes_reference(
+    points: np.ndarray, poses: np.ndarray, centres: np.ndarray, halves: np.ndarray
+) -> np.ndarray:
+    """numpy specification of :func:`points_in_boxes` (tests only): the same float32 local
+    coordinates, then three comparisons per box on (G, P) slabs."""
+    G, P = len(poses), len(points)
+    if G == 0 or P == 0:
+        return np.zeros(G, dtype=bool)
+    Rt = np.transpose(poses[:, :3, :3], (0, 2, 1)).astype(np.float32)
+    t = poses[:, :3, 3].astype(np.float32)
+    local = Rt @ np.asarray(points, dtype=np.float32).T[None] - (Rt @ t[:, :, None])
     c = centres.astype(np.float32)
     h = halves.astype(np.float32)
     hit = np.zeros(G, dtype=bool)
-    for b in range(centres.shape[1]):  # B boxes: a loop over boxes, not points
+    for b in range(centres.shape[1]):
         inside = np.abs(local[:, 0] - c[:, b, 0:1]) <= h[:, b, 0:1]  # (G, P)
         inside &= np.abs(local[:, 1] - c[:, b, 1:2]) <= h[:, b, 1:2]
         inside &= np.abs(local[:, 2] - c[:, b, 2:3]) <= h[:, b, 2:3]
         hit |= inside.any(axis=1)
     return hit
+
+
+CHUNK = 64  # points tested per branch-free (vectorisable) inner loop before the early exit
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _any_inside_kernel(local, c, h, out):  # pragma: no cover (compiled)
+    """local (G, 3, P) float32; boxes (G, B, 3) float32 -> out (G,) any point in any box.
+    float32 throughout, as numpy computes it; a grasp stops at the first CHUNK of points with
+    one inside a box."""
+    P = local.shape[2]
+    for g in range(local.shape[0]):
+        hit = False
+        for b in range(c.shape[1]):
+            c0, c1, c2 = c[g, b, 0], c[g, b, 1], c[g, b, 2]
+            h0, h1, h2 = h[g, b, 0], h[g, b, 1], h[g, b, 2]
+            p0 = 0
+            while p0 < P and not hit:
+                p1 = min(P, p0 + CHUNK)
+                for p in range(p0, p1):
+                    hit |= (
+                        (abs(local[g, 0, p] - c0) <= h0)
+                        & (abs(local[g, 1, p] - c1) <= h1)
+                        & (abs(local[g, 2, p] - c2) <= h2)
+                    )
+                p0 = p1
+            if hit:
+                break
+        out[g] = hit
 
 
 def box_corners(poses: np.ndarray, centres: np.ndarray, halves: np.ndarray) -> np.ndarray:

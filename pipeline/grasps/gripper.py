@@ -53,6 +53,22 @@ def hand_boxes(width: float) -> list[Box]:
     ]
 
 
+def hand_box_arrays(widths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`hand_boxes` of many openings at once: centres and half extents, (G, 3, 3) each
+    (box order fingers A, B, palm).  The same arithmetic per element as ``hand_boxes``, so the
+    values are bit-identical to it (``tests/test_tsdf_detector.py`` compares them)."""
+    w = np.clip(np.asarray(widths, dtype=np.float64), 0.0, MAX_OPENING_M)
+    fx = w / 2 + FINGER_THICKNESS_M / 2
+    centres = np.zeros((len(w), 3, 3))
+    centres[:, 0, 0] = -fx
+    centres[:, 1, 0] = fx
+    centres[:, 2, 2] = -FINGER_DEPTH_M / 2 - PALM_SIZE_M[2] / 2
+    halves = np.empty((len(w), 3, 3))
+    halves[:, :2] = (FINGER_THICKNESS_M / 2, FINGER_WIDTH_M / 2, FINGER_DEPTH_M / 2)
+    halves[:, 2] = (PALM_SIZE_M[0] / 2, PALM_SIZE_M[1] / 2, PALM_SIZE_M[2] / 2)
+    return centres, halves
+
+
 def closing_region(width: float) -> Box:
     """The volume swept between the pads when closing from ``width`` (grasp frame)."""
     w = float(np.clip(width, 0.0, MAX_OPENING_M))

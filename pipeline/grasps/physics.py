@@ -26,10 +26,12 @@ parked hand never shows up in rendered depth or segmentation.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
 
 import mujoco
+import numba
 import numpy as np
 
 from pipeline.config import EvaluateConfig
@@ -305,6 +307,8 @@ def _contacts(data: mujoco.MjData) -> np.ndarray:
 
 
 def _hand_hits_scene(h: _Handles, pairs: np.ndarray, allow_object: bool) -> bool:
+    """Some contact in ``pairs`` joins a hand geom and a non-hand geom (other than an object
+    geom when ``allow_object``).  The specification of :func:`_hits_scene_now`."""
     hand = h.is_hand_geom[pairs]  # (n, 2)
     other = pairs[:, ::-1]
     involved = hand.any(axis=1) & ~hand.all(axis=1)
@@ -314,6 +318,8 @@ def _hand_hits_scene(h: _Handles, pairs: np.ndarray, allow_object: bool) -> bool
 
 
 def _both_fingers_on_object(h: _Handles, pairs: np.ndarray) -> bool:
+    """Both finger pads are in ``pairs`` with an object geom.  The specification of
+    :func:`_both_fingers_now`."""
     obj = h.is_obj_geom[pairs]
     touching = set(pairs[obj[:, ::-1]].tolist())  # geoms paired with an object geom
     return h.finger_geoms[0] in touching and h.finger_geoms[1] in touching
@@ -323,17 +329,81 @@ _F6 = np.zeros(6)
 
 
 def _hand_object_force(model: mujoco.MjModel, data: mujoco.MjData, h: _Handles) -> float:
-    """Sum of normal contact forces (N) between hand geoms and object geoms."""
+    """Sum of normal contact forces (N) between hand geoms and object geoms (every contact,
+    penetrating or not, in contact order)."""
     n = data.ncon
     if n == 0:
         return 0.0
-    pairs = data.contact.geom[:n]
-    hit = (h.is_hand_geom[pairs] & h.is_obj_geom[pairs[:, ::-1]]).any(axis=1)
+    geom = data.contact.geom
     total = 0.0
-    for i in np.flatnonzero(hit):
+    for i in _hand_object_contacts(geom, n, h.is_hand_geom, h.is_obj_geom):
         mujoco.mj_contactForce(model, data, int(i), _F6)
         total += float(_F6[0])
     return total
+
+
+# The checks made at every chunk end, on MuJoCo's contact arrays as they are, with no numpy
+# temporaries: a few microseconds a chunk instead of tens (benchmarks/evaluate.py's
+# physics_over_bare).  Each gives exactly the answer of the numpy specification above
+# (tests/test_physics.py compares them on recorded contact sets).
+def _hits_scene_now(data: mujoco.MjData, h: _Handles, allow_object: bool) -> bool:
+    """:func:`_hand_hits_scene` of :func:`_contacts` (data)."""
+    n = data.ncon
+    if n == 0:
+        return False
+    c = data.contact
+    return _hits_scene_kernel(c.geom, c.dist, n, h.is_hand_geom, h.is_obj_geom, allow_object)
+
+
+def _both_fingers_now(data: mujoco.MjData, h: _Handles) -> bool:
+    """:func:`_both_fingers_on_object` of :func:`_contacts` (data)."""
+    n = data.ncon
+    if n == 0:
+        return False
+    c = data.contact
+    a, b = h.finger_geoms
+    return _both_fingers_kernel(c.geom, c.dist, n, h.is_obj_geom, a, b)
+
+
+@numba.njit(cache=True, nogil=True)
+def _hits_scene_kernel(geom, dist, n, is_hand, is_obj, allow_object):  # pragma: no cover
+    for i in range(n):
+        if not dist[i] <= 0.0:
+            continue
+        a, b = geom[i, 0], geom[i, 1]
+        ha, hb = is_hand[a], is_hand[b]
+        if ha == hb:
+            continue
+        if allow_object and ((ha and is_obj[b]) or (hb and is_obj[a])):
+            continue
+        return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def _both_fingers_kernel(geom, dist, n, is_obj, finger_a, finger_b):  # pragma: no cover
+    on_a = on_b = False
+    for i in range(n):
+        if not dist[i] <= 0.0:
+            continue
+        a, b = geom[i, 0], geom[i, 1]
+        if is_obj[b]:
+            on_a |= a == finger_a
+            on_b |= a == finger_b
+        if is_obj[a]:
+            on_a |= b == finger_a
+            on_b |= b == finger_b
+    return on_a and on_b
+
+
+@numba.njit(cache=True, nogil=True)
+def _hand_object_contacts(geom, n, is_hand, is_obj):  # pragma: no cover
+    out = []
+    for i in range(n):
+        a, b = geom[i, 0], geom[i, 1]
+        if (is_hand[a] and is_obj[b]) or (is_hand[b] and is_obj[a]):
+            out.append(i)
+    return out
 
 
 def _check_pose(T: np.ndarray) -> np.ndarray:
@@ -400,7 +470,7 @@ def execute_grasp(
         data.ctrl[h.actuators[k]] = half
     mujoco.mj_forward(model, data)
     z0 = float(data.xpos[h.obj_body, 2])
-    if _hand_hits_scene(h, _contacts(data), allow_object=False):
+    if _hits_scene_now(data, h, allow_object=False):
         return result("pregrasp_collision")
 
     # Approach along +z of the grasp frame; touching the object is allowed, the scene is not.
@@ -413,11 +483,12 @@ def execute_grasp(
         data.mocap_pos[h.mocap] = p_pre + (min(i, n_app) / n_app) * (p_grasp - p_pre)
         mujoco.mj_step(model, data, nstep=chunk)
         steps += chunk
-        if _hand_hits_scene(h, _contacts(data), allow_object=True):
+        if _hits_scene_now(data, h, allow_object=True):
             return result("approach_contact")
         if _hand_object_force(model, data, h) > APPROACH_FORCE_LIMIT_N:
             return result("approach_contact")
-        lag = float(np.linalg.norm(hand_pos - data.mocap_pos[h.mocap]))
+        d = hand_pos - data.mocap_pos[h.mocap]
+        lag = math.sqrt(d.dot(d))  # np.linalg.norm's own arithmetic
         if lag > (BLOCK_LAG_M if i <= n_app else SETTLED_LAG_M):
             return result("approach_contact")
 
@@ -427,7 +498,7 @@ def execute_grasp(
     n_close = int(np.ceil(CLOSE_S / dt))
     mujoco.mj_step(model, data, nstep=n_close)
     steps += n_close
-    if not _both_fingers_on_object(h, _contacts(data)):
+    if not _both_fingers_now(data, h):
         return result("no_contact")
 
     # Lift along world +z, then hold.
@@ -445,11 +516,11 @@ def execute_grasp(
         mujoco.mj_step(model, data, nstep=chunk)
         steps += chunk
         # two consecutive chunk ends without a two-finger grip = dropped (early exit)
-        lost = 0 if _both_fingers_on_object(h, _contacts(data)) else lost + 1
+        lost = 0 if _both_fingers_now(data, h) else lost + 1
         if lost >= 2:
             return result("dropped")
     rise = float(data.xpos[h.obj_body, 2]) - z0
-    ok = rise >= LIFT_TOLERANCE * cfg.lift_m and _both_fingers_on_object(h, _contacts(data))
+    ok = rise >= LIFT_TOLERANCE * cfg.lift_m and _both_fingers_now(data, h)
     return result("success" if ok else "dropped")
 
 

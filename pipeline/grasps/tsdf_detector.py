@@ -26,11 +26,12 @@ narrower openings.  Open3D's voxel index order is x-major: ``i = ix * R^2 + iy *
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import open3d as o3d
 
 from pipeline.errors import MvpError
-from pipeline.grasps import gripper
+from pipeline.grasps import collision, gripper
 from pipeline.grasps.types import Grasps
 from pipeline.sim.camera import backproject
 
@@ -143,6 +144,38 @@ def _candidate_frames(
     closings = [np.cos(t) * e2 + np.sin(t) * e3 for t in thetas] + [e1]
     phis = (np.arange(N_APPROACH) + rng.uniform(0, 1)) * (2 * np.pi / N_APPROACH)
     offsets = np.array([-0.25, 0.0, 0.25]) * extent[0]
+    # the loops' arithmetic, vectorised over approach x offset x lateral offset (so the same
+    # values, bit for bit: test_candidate_frames_match_loop); cos / sin stay scalar calls
+    cos_p = np.array([np.cos(phi) for phi in phis])[:, None]
+    sin_p = np.array([np.sin(phi) for phi in phis])[:, None]
+    base = centroid + offsets[:, None] * e1  # (S, 3)
+    lateral = np.array(LATERAL_OFFSETS_M)[:, None]  # (L, 1)
+    n_rep = len(offsets) * len(LATERAL_OFFSETS_M)
+    centres, rots = [], []
+    for x in closings:
+        x = _unit(x)
+        a = _unit(np.cross(x, e1 if abs(x @ e1) < 0.9 else e2))
+        b = np.cross(x, a)
+        z = cos_p * a + sin_p * b  # (N_APPROACH, 3)
+        y = np.cross(z, x)
+        R = np.stack([np.broadcast_to(x, z.shape), y, z], axis=-1)  # (N_APPROACH, 3, 3)
+        centres.append(
+            (base[None, :, None] + lateral[None, None] * y[:, None, None]).reshape(-1, 3)
+        )
+        rots.append(np.repeat(R, n_rep, axis=0))
+    return np.concatenate(centres), np.concatenate(rots)
+
+
+def _candidate_frames_reference(
+    centroid: np.ndarray, axes: np.ndarray, extent: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_candidate_frames` one candidate at a time, as first written (the specification:
+    ``test_candidate_frames_match_loop``; ``benchmarks/detectors.py``'s baseline)."""
+    e1, e2, e3 = axes.T
+    thetas = np.arange(N_THETA) * (np.pi / N_THETA) + rng.uniform(-0.05, 0.05, N_THETA)
+    closings = [np.cos(t) * e2 + np.sin(t) * e3 for t in thetas] + [e1]
+    phis = (np.arange(N_APPROACH) + rng.uniform(0, 1)) * (2 * np.pi / N_APPROACH)
+    offsets = np.array([-0.25, 0.0, 0.25]) * extent[0]
     centres, rots = [], []
     for x in closings:
         x = _unit(x)
@@ -162,6 +195,15 @@ def _candidate_frames(
 def _swept_boxes(widths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Hand boxes swept from pre-grasp to grasp: centres (G, 3, 3) and halves (G, 3, 3)."""
     off = gripper.PREGRASP_OFFSET_M
+    c, hlf = gripper.hand_box_arrays(widths)
+    c[..., 2] -= off / 2
+    hlf[..., 2] += off / 2
+    return c, hlf
+
+
+def _swept_boxes_reference(widths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_swept_boxes` from ``gripper.hand_boxes`` one grasp at a time (the baseline)."""
+    off = gripper.PREGRASP_OFFSET_M
     c = np.zeros((len(widths), 3, 3))
     hlf = np.zeros((len(widths), 3, 3))
     for g, w in enumerate(widths):
@@ -176,8 +218,46 @@ def _swept_boxes(widths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _inside_any(local: np.ndarray, c: np.ndarray, hlf: np.ndarray) -> np.ndarray:
     """local (G, K, 3) points in grasp frames; boxes (G, B, 3) -> (G,) any point inside any box.
 
-    One box at a time on (G, K) slices: a (G, K, B, 3) intermediate costs 4x the memory traffic.
+    A compiled loop that stops at a grasp's first chunk of points with one inside a box; the comparison of numpy's
+    broadcast version (float32 points promoted to float64 against float64 boxes, strict ``<``),
+    so the result is the same (``test_inside_any_matches_naive``).
     """
+    out = np.empty(local.shape[0], dtype=bool)
+    _inside_any_kernel(
+        np.ascontiguousarray(local, dtype=np.float32),
+        np.ascontiguousarray(c, dtype=np.float64),
+        np.ascontiguousarray(hlf, dtype=np.float64),
+        out,
+    )
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _inside_any_kernel(local, c, hlf, out):  # pragma: no cover (compiled)
+    K = local.shape[1]
+    for g in range(local.shape[0]):
+        hit = False
+        for b in range(c.shape[1]):
+            c0, c1, c2 = c[g, b, 0], c[g, b, 1], c[g, b, 2]
+            h0, h1, h2 = hlf[g, b, 0], hlf[g, b, 1], hlf[g, b, 2]
+            k0 = 0
+            while k0 < K and not hit:  # branch-free chunks of points, then the early exit
+                k1 = min(K, k0 + collision.CHUNK)
+                for k in range(k0, k1):
+                    hit |= (
+                        (abs(np.float64(local[g, k, 0]) - c0) < h0)
+                        & (abs(np.float64(local[g, k, 1]) - c1) < h1)
+                        & (abs(np.float64(local[g, k, 2]) - c2) < h2)
+                    )
+                k0 = k1
+            if hit:
+                break
+        out[g] = hit
+
+
+def _inside_any_numpy(local: np.ndarray, c: np.ndarray, hlf: np.ndarray) -> np.ndarray:
+    """:func:`_inside_any` as numpy broadcasts, one box at a time on (G, K) slices (the
+    baseline of ``benchmarks/detectors.py``)."""
     hit = np.zeros(local.shape[:2], dtype=bool)
     for b in range(c.shape[1]):
         inside = np.abs(local[..., 0] - c[:, b, None, 0]) < hlf[:, b, None, 0]

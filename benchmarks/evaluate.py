@@ -10,11 +10,17 @@ is physics, i.e. 1 - Python overhead.  For reference it also times ``mj_step(...
 S0 (hand parked, box at rest: few contacts) and from a holding state (box in the lifted hand).
 
 physics_over_bare = grasp steps/s / bare steps/s of the same steps  (target >= 0.8).
+
+checks_numpy_over_compiled = ms per grasp with the chunk-end checks as their numpy
+specifications (``physics._hand_hits_scene`` / ``_both_fingers_on_object`` of ``_contacts``,
+the hand-object contacts by fancy indexing) / ms per grasp with the compiled checks the
+pipeline runs, ROUNDS rounds alternating, medians; both give the same reasons and steps.
 The last stdout line is one JSON object.
 """
 
 from __future__ import annotations
 
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -31,6 +37,7 @@ from pipeline.sim.layout import Layout
 from pipeline.sim.scene import Placement, build_spec
 
 N_GRASPS = 60
+ROUNDS = 5
 BARE_STEPS = 20_000
 HALF = np.array([0.025, 0.05, 0.025])  # box half extents, metres (narrow side along world x)
 
@@ -58,6 +65,29 @@ def grasp_poses(centre: np.ndarray, rng: np.random.Generator, n: int) -> list[np
         T[:3, :3], T[:3, 3] = Rz @ R, p
         out.append(T)
     return out
+
+
+def numpy_checks():
+    """Switch execute_grasp's chunk-end checks to their numpy specifications; returns the undo."""
+    saved = physics._hits_scene_now, physics._both_fingers_now, physics._hand_object_contacts
+
+    def hits(data, h, allow_object):
+        return physics._hand_hits_scene(h, physics._contacts(data), allow_object)
+
+    def both(data, h):
+        return physics._both_fingers_on_object(h, physics._contacts(data))
+
+    def contacts(geom, n, is_hand, is_obj):
+        g = geom[:n]
+        return np.flatnonzero((is_hand[g] & is_obj[g[:, ::-1]]).any(axis=1))
+
+    physics._hits_scene_now, physics._both_fingers_now = hits, both
+    physics._hand_object_contacts = contacts
+
+    def undo() -> None:
+        physics._hits_scene_now, physics._both_fingers_now, physics._hand_object_contacts = saved
+
+    return undo
 
 
 def bare_rate(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray) -> float:
@@ -99,6 +129,21 @@ def main() -> dict:
     steps, reasons, wall = run_all()
     grasp_rate = steps / wall
 
+    # the chunk-end checks: numpy specifications against the compiled ones, alternating
+    walls: dict[str, list[float]] = {"numpy": [], "compiled": []}
+    for _ in range(ROUNDS):
+        undo = numpy_checks()
+        try:
+            steps_n, reasons_n, wall_n = run_all()
+        finally:
+            undo()
+        steps_c, reasons_c, wall_c = run_all()
+        assert (steps_n, reasons_n) == (steps_c, reasons_c) == (steps, reasons), "checks differ"
+        walls["numpy"].append(wall_n)
+        walls["compiled"].append(wall_c)
+    ms_numpy = 1000 * statistics.median(walls["numpy"]) / N_GRASPS
+    ms_compiled = 1000 * statistics.median(walls["compiled"]) / N_GRASPS
+
     # bare: the very same steps (deterministic replay), timing only the time inside mj_step
     inner = [0.0]
     raw_step = mujoco.mj_step
@@ -135,6 +180,9 @@ def main() -> dict:
         "bare_steps_per_s_holding": bare_hold,
         "bare_steps_per_s_same_steps": bare_same,
         "physics_over_bare": grasp_rate / bare_same,
+        "ms_per_grasp_numpy_checks": ms_numpy,
+        "ms_per_grasp_compiled_checks": ms_compiled,
+        "checks_numpy_over_compiled": ms_numpy / ms_compiled,
         "ngeom": int(model.ngeom),
         "timestep_s": float(model.opt.timestep),
     }

@@ -344,8 +344,9 @@ def _hand_object_force(model: mujoco.MjModel, data: mujoco.MjData, h: _Handles) 
 
 # The checks made at every chunk end, on MuJoCo's contact arrays as they are, with no numpy
 # temporaries: a few microseconds a chunk instead of tens (benchmarks/evaluate.py's
-# physics_over_bare).  Each gives exactly the answer of the numpy specification above
-# (tests/test_physics.py compares them on recorded contact sets).
+# checks_numpy_over_compiled; docs/architecture.md, "Evaluation speed").  Each gives exactly
+# the answer of the numpy specification above (tests/test_physics.py compares them at every
+# chunk end of four grasps and on random contact sets).
 def _hits_scene_now(data: mujoco.MjData, h: _Handles, allow_object: bool) -> bool:
     """:func:`_hand_hits_scene` of :func:`_contacts` (data)."""
     n = data.ncon

@@ -56,7 +56,9 @@ def points_in_boxes(
     points: (P, 3) in frame F; poses: (G, 4, 4) grasp frames in F; centres, halves: (G, B, 3)
     boxes in each grasp frame.  Returns (G,) bool.  float32, one batched matmul for the
     (G, 3, P) local coordinates (numpy), then a compiled loop that stops at each grasp's first
-    chunk of points with one inside a box, with the comparisons of :func:`points_in_boxes_reference` in float32.
+    chunk of points with one inside a box.  Its comparisons are
+    :func:`points_in_boxes_reference`'s, in float32, so the answer is the same
+    (``test_points_in_boxes_matches_numpy_reference``).
     """
     G, P = len(poses), len(points)
     if G == 0 or P == 0:

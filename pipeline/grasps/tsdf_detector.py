@@ -218,9 +218,10 @@ def _swept_boxes_reference(widths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _inside_any(local: np.ndarray, c: np.ndarray, hlf: np.ndarray) -> np.ndarray:
     """local (G, K, 3) points in grasp frames; boxes (G, B, 3) -> (G,) any point inside any box.
 
-    A compiled loop that stops at a grasp's first chunk of points with one inside a box; the comparison of numpy's
-    broadcast version (float32 points promoted to float64 against float64 boxes, strict ``<``),
-    so the result is the same (``test_inside_any_matches_naive``).
+    A compiled loop that stops at a grasp's first chunk of points with one inside a box.  It
+    compares as :func:`_inside_any_numpy` does (float32 points promoted to float64 against
+    float64 boxes, strict ``<``), so the result is the same
+    (``test_box_test_matches_naive_reference``).
     """
     out = np.empty(local.shape[0], dtype=bool)
     _inside_any_kernel(

@@ -110,15 +110,6 @@ def run(views) -> tuple[float, float, list]:
     return seconds, faults, out
 
 
-def same(a: list, b: list) -> bool:
-    return all(
-        np.array_equal(x.poses, y.poses)
-        and np.array_equal(x.widths, y.widths)
-        and np.array_equal(x.scores, y.scores)
-        for x, y in zip(a, b, strict=True)
-    )
-
-
 def main() -> None:
     bench.parser(__doc__, sets=False).parse_args()  # --help; no options
     import torch
@@ -144,7 +135,7 @@ def main() -> None:
         s, f, got = run(views)
         ours_s.append(s)
         ours_f.append(f)
-        if not same(ref, got):
+        if not bench.same_grasps(ref, got):
             raise SystemExit("benchmarks/cgn.py: the two paths gave different grasps")
         grasps = sum(len(g) for g in got)
     ours, base = statistics.median(ours_s), statistics.median(base_s)

@@ -95,15 +95,6 @@ def run_all(views, params) -> tuple[dict[str, float], list]:
     return secs, outs
 
 
-def same(a, b) -> bool:
-    return all(
-        np.array_equal(x.poses, y.poses)
-        and np.array_equal(x.widths, y.widths)
-        and np.array_equal(x.scores, y.scores)
-        for x, y in zip(a, b, strict=True)
-    )
-
-
 def main() -> None:
     ap = bench.parser(__doc__)
     ap.add_argument("--trials", type=int, default=4, help="trial scenes (VIEWS views each)")
@@ -123,7 +114,7 @@ def main() -> None:
             s_ref, o_ref = run_all(views, params)
         finally:
             undo()
-        if not same(o_ours, o_ref):
+        if not bench.same_grasps(o_ours, o_ref):
             raise SystemExit("the compiled helpers changed a detector's grasps")
         for k in ours:
             ours[k].append(s_ours[k])

@@ -131,3 +131,15 @@ def plate_observation(params: Any) -> tuple[Any, Any, tuple[float, float, float,
 def emit(result: dict[str, Any]) -> None:
     """Print the benchmark's result as the last stdout line: one JSON object."""
     print(json.dumps(result), flush=True)
+
+
+def same_grasps(a: Sequence[Any], b: Sequence[Any]) -> bool:
+    """Two runs' lists of :class:`pipeline.grasps.types.Grasps` are equal, bit for bit."""
+    import numpy as np
+
+    return all(
+        np.array_equal(x.poses, y.poses)
+        and np.array_equal(x.widths, y.widths)
+        and np.array_equal(x.scores, y.scores)
+        for x, y in zip(a, b, strict=True)
+    )

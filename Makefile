@@ -38,7 +38,7 @@ ABLATION_ARGS ?=
 
 ablations: $(STAMP)  ## the paper's ablations (Tables II-VII) at power -> reports/ablations_results.md
 	dvc repro train
-	MALLOC_ARENA_MAX=1 python scripts/ablations.py --protocol results --full-checkpoint models/mvpnet.pt $(ABLATION_ARGS)
+	python scripts/ablations.py --protocol results --full-checkpoint models/mvpnet.pt $(ABLATION_ARGS)
 
 # the earlier protocol: one dvc experiment per variant, the evaluate stage's 80 + 80 trials
 # (antipodal only, no decluttering, a 4-view oracle) -> reports/ablations.md
@@ -50,15 +50,10 @@ ablations-evaluate: $(STAMP)  ## the ablations as dvc experiments on the evaluat
 # the evaluation at power (not a DVC stage): results.* paired trials per group on the cached model,
 # optima and samples of the last `dvc repro` -> metrics/results.json, reports/results.md,
 # plots/results/ (RESULTS_ARGS: e.g. --params profiles/... or --trials N)
-# MALLOC_ARENA_MAX=1 (glibc, inherited by the dask workers): the trials run in worker threads,
-# whose malloc arenas map every buffer larger than their 64 MB heaps afresh (Contact-GraspNet's
-# ~70 MB activations), page-faulting it in again on every call; one arena serves them from the
-# main heap, which keep_large_buffers() keeps.  Same outcomes (docs/architecture.md,
-# "Evaluation speed").
 RESULTS_ARGS ?=
 
-results: $(CGN_STAMP)  ## the README's headline tables (400 trials per group: 62 min on an idle AVX2 EPYC, session 19)
-	MALLOC_ARENA_MAX=1 mvp results --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/results.json --report reports/results.md --plots plots/results $(RESULTS_ARGS)
+results: $(CGN_STAMP)  ## the README's headline tables (400 trials per group: 48 min on an idle AVX2 EPYC, session 20)
+	mvp results --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/results.json --report reports/results.md --plots plots/results $(RESULTS_ARGS)
 
 # every test, Contact-GraspNet's included (MVP_REQUIRE_CGN=1: its tests fail, not skip, without it)
 test: $(CGN_STAMP)

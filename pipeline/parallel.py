@@ -33,6 +33,7 @@ WORKER_ENV = {
 MALLOC_ENV = {
     "MALLOC_TRIM_THRESHOLD_": str(64 << 20),  # glibc: keep up to 64 MB of freed heap
     "MALLOC_MMAP_THRESHOLD_": str(16 << 20),  # mmap only allocations over 16 MB
+    "MALLOC_ARENA_MAX": "1",  # tasks run in a worker thread: serve it from the main heap
 }
 
 
@@ -69,6 +70,11 @@ def map_items(
         # malloc threshold turns its dynamic mmap threshold off: every numpy temporary over
         # 128 kB is then a fresh mmap that page-faults, and the render stage ran 1.7x slower in a
         # worker than in a plain process (measured).  A 16 MB mmap threshold restores it.
+        # Tasks run in a worker thread, and a non-main glibc arena grows in heaps of at most
+        # 64 MB, so a larger block (Contact-GraspNet's ~70 MB activations) is mapped, faulted
+        # in and unmapped on every call whatever the thresholds; one arena serves the thread
+        # from the main heap (docs/architecture.md, "Evaluation speed").  glibc reads all
+        # three when the interpreter starts, so they go in before the spawn.
         with dask.config.set({"distributed.nanny.pre-spawn-environ": MALLOC_ENV}):
             cluster = LocalCluster(
                 n_workers=compute.workers,

@@ -1,0 +1,27 @@
+"""pipeline.parallel: the local cluster's workers get the environment its comments promise."""
+
+from __future__ import annotations
+
+import os
+
+from pipeline.config import ComputeConfig
+from pipeline.parallel import MALLOC_ENV, WORKER_ENV, map_items
+
+
+def _env_and_pid(key: str) -> tuple[str | None, int]:
+    return os.environ.get(key), os.getpid()
+
+
+def test_local_workers_start_with_the_worker_and_malloc_environment():
+    """glibc reads MALLOC_* once, at start-up: they must be in the worker's environment from
+    its spawn (dask's pre-spawn-environ), not set by a task afterwards; results in item order."""
+    keys = sorted(WORKER_ENV | MALLOC_ENV)
+    got = map_items(_env_and_pid, keys, ComputeConfig(scheduler="local", workers=2), progress=False)
+    assert [v for v, _ in got] == [(WORKER_ENV | MALLOC_ENV)[k] for k in keys]
+    assert MALLOC_ENV["MALLOC_ARENA_MAX"] == "1"
+    assert os.getpid() not in {pid for _, pid in got}, "the tasks ran in this process"
+
+
+def test_synchronous_runs_in_process_in_order():
+    got = map_items(_env_and_pid, ["MUJOCO_GL"] * 3, ComputeConfig(scheduler="synchronous"))
+    assert got == [("egl", os.getpid())] * 3

@@ -3,13 +3,16 @@
 Run from the repo root: ``python benchmarks/evaluate.py``.  The scene is the real one
 (``pipeline.sim.scene.build_spec``: table + cabinet compartment) holding a 5 x 10 x 5 cm, 0.1 kg
 box, plus the gripper of ``pipeline.grasps.physics``.  It executes perturbed front and top-down
-grasps (reset to S0 between them, as Procedure 1 does) and times them.  The bare rate replays
-exactly the same steps (execution is deterministic) and counts only the time spent inside
-``mj_step``, so both rates see the same contact load; the ratio is the share of wall time that
-is physics, i.e. 1 - Python overhead.  For reference it also times ``mj_step(..., nstep=n)`` from
-S0 (hand parked, box at rest: few contacts) and from a holding state (box in the lifted hand).
+grasps (reset to S0 between them, as Procedure 1 does) and times them.  After a warm-up, ROUNDS
+rounds each replay exactly the same steps (execution is deterministic) three times: with the
+chunk-end checks as numpy, as compiled, and as compiled with the time inside ``mj_step`` summed.
+The last gives the share of wall time that is physics, i.e. 1 - Python overhead, from one run
+with one contact load; ``instrumented_over_plain`` shows what the timing itself costs.  For
+reference it also times ``mj_step(..., nstep=n)`` from S0 (hand parked, box at rest: few
+contacts) and from a holding state (box in the lifted hand).
 
-physics_over_bare = grasp steps/s / bare steps/s of the same steps  (target >= 0.8).
+physics_over_bare = time inside mj_step / wall time of the same run, median of the rounds
+(= grasp steps/s / bare steps/s of the same steps; target >= 0.8).
 
 checks_numpy_over_compiled = ms per grasp with the chunk-end checks as their numpy
 specifications (``physics._hand_hits_scene`` / ``_both_fingers_on_object`` of ``_contacts``,
@@ -126,25 +129,7 @@ def main() -> dict:
             reasons.append(r.reason)
         return steps, reasons, wall
 
-    steps, reasons, wall = run_all()
-    grasp_rate = steps / wall
-
-    # the chunk-end checks: numpy specifications against the compiled ones, alternating
-    walls: dict[str, list[float]] = {"numpy": [], "compiled": []}
-    for _ in range(ROUNDS):
-        undo = numpy_checks()
-        try:
-            steps_n, reasons_n, wall_n = run_all()
-        finally:
-            undo()
-        steps_c, reasons_c, wall_c = run_all()
-        assert (steps_n, reasons_n) == (steps_c, reasons_c) == (steps, reasons), "checks differ"
-        walls["numpy"].append(wall_n)
-        walls["compiled"].append(wall_c)
-    ms_numpy = 1000 * statistics.median(walls["numpy"]) / N_GRASPS
-    ms_compiled = 1000 * statistics.median(walls["compiled"]) / N_GRASPS
-
-    # bare: the very same steps (deterministic replay), timing only the time inside mj_step
+    # the time spent inside mj_step, for the instrumented runs
     inner = [0.0]
     raw_step = mujoco.mj_step
 
@@ -153,13 +138,41 @@ def main() -> dict:
         raw_step(*args, **kwargs)
         inner[0] += time.perf_counter() - t
 
-    mujoco.mj_step = timed_step
-    try:
-        steps2, reasons2, _ = run_all()
-    finally:
-        mujoco.mj_step = raw_step
-    assert (steps2, reasons2) == (steps, reasons), "replay diverged: execution is not deterministic"
-    bare_same = steps / inner[0]
+    steps, reasons, _ = run_all()  # warm-up (first calls, caches); fixes the steps to replay
+
+    # ROUNDS rounds, each: numpy checks, compiled checks, compiled checks with mj_step timed.
+    # Execution is deterministic, so all three replay the very same steps and contact load.
+    walls: dict[str, list[float]] = {"numpy": [], "compiled": [], "instrumented": []}
+    shares: list[float] = []
+    for _ in range(ROUNDS):
+        undo = numpy_checks()
+        try:
+            steps_n, reasons_n, wall_n = run_all()
+        finally:
+            undo()
+        steps_c, reasons_c, wall_c = run_all()
+        inner[0] = 0.0
+        mujoco.mj_step = timed_step
+        try:
+            steps_i, reasons_i, wall_i = run_all()
+        finally:
+            mujoco.mj_step = raw_step
+        runs = {
+            (steps_n, tuple(reasons_n)),
+            (steps_c, tuple(reasons_c)),
+            (steps_i, tuple(reasons_i)),
+        }
+        assert runs == {(steps, tuple(reasons))}, "runs differ: execution is not deterministic"
+        walls["numpy"].append(wall_n)
+        walls["compiled"].append(wall_c)
+        walls["instrumented"].append(wall_i)
+        shares.append(inner[0] / wall_i)  # the share of this run's wall time inside mj_step
+    wall = statistics.median(walls["compiled"])
+    ms_numpy = 1000 * statistics.median(walls["numpy"]) / N_GRASPS
+    ms_compiled = 1000 * wall / N_GRASPS
+    grasp_rate = steps / wall
+    physics_share = statistics.median(shares)
+    bare_same = grasp_rate / physics_share
 
     # reference rates from two fixed states: S0 (hand parked) and holding (end of a success)
     physics.reset(model, data, s0)
@@ -179,7 +192,9 @@ def main() -> dict:
         "bare_steps_per_s_s0": bare_s0,
         "bare_steps_per_s_holding": bare_hold,
         "bare_steps_per_s_same_steps": bare_same,
-        "physics_over_bare": grasp_rate / bare_same,
+        "physics_over_bare": physics_share,
+        "physics_share_per_round": shares,
+        "instrumented_over_plain": statistics.median(walls["instrumented"]) / wall,
         "ms_per_grasp_numpy_checks": ms_numpy,
         "ms_per_grasp_compiled_checks": ms_compiled,
         "checks_numpy_over_compiled": ms_numpy / ms_compiled,

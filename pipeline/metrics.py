@@ -226,23 +226,25 @@ def declutter_counts(attempts: Sequence[tuple[str, bool]], n_objects: int) -> De
     return DeclutterResult(len(attempts), successes, n_objects, removed)
 
 
-def paired_runs(
-    a: dict, b: dict, det: str, group: str, ma: str, mb: str, top_n: int = TOP_N, boot: int = 4000
-) -> tuple[dict[str, PairedDiff], int]:
-    """Pair two runs' metrics (``mvp results`` / ``mvp evaluate``) trial by trial: B.mb − A.ma.
+def paired_rows(
+    a: dict, b: dict, det: str, group: str, ma: Sequence[str], mb: Sequence[str]
+) -> np.ndarray:
+    """Two runs' per-trial counts matched trial by trial: (n, 2 x (len(ma) + len(mb))) int64.
 
     Trials are matched by (group, trial) in each run's ``per_trial`` counts; the runs must agree
     on the object and the ``initial`` outcomes of every shared trial (same params and seed), else
-    MvpError.  Trials where a method did not apply in either run are skipped.  Returns
-    {"sr1"/"sr5": PairedDiff} and the number of trials paired.
+    MvpError.  Trials where one of the methods did not apply are skipped.  Row layout: c1 and c5
+    of each of A's methods ``ma``, then of each of B's ``mb``.
     """
     try:
         ta, tb = a["per_trial"][det][group], b["per_trial"][det][group]
     except KeyError:
         raise MvpError(f"{det}/{group}: a run has no per_trial counts; rerun it") from None
     ia = {t: i for i, t in enumerate(ta["trial"])}
-    if ma not in ta["c5"] or mb not in tb["c5"]:
-        raise MvpError(f"{det}/{group}: method {ma!r} not in run A or {mb!r} not in run B")
+    for run, names, t in (("A", ma, ta), ("B", mb, tb)):
+        for m in names:
+            if m not in t["c5"]:
+                raise MvpError(f"{det}/{group}: method {m!r} not in run {run}")
     rows = []
     for j, t in enumerate(tb["trial"]):
         i = ia.get(t)
@@ -255,12 +257,40 @@ def paired_runs(
                 f"{det}/{group} trial {t}: the runs differ in the object or the initial view's "
                 "outcomes; they are not the same trials (same params and seed?)"
             )
-        if ta["c5"][ma][i] is None or tb["c5"][mb][j] is None:
-            continue  # the method did not apply to this trial in one of the runs
-        rows.append((ta["c1"][ma][i], ta["c5"][ma][i], tb["c1"][mb][j], tb["c5"][mb][j]))
+        cells = [(ta, m, i) for m in ma] + [(tb, m, j) for m in mb]
+        if any(tr["c5"][m][k] is None for tr, m, k in cells):
+            continue  # a method did not apply to this trial in one of the runs
+        rows.append([tr[c][m][k] for tr, m, k in cells for c in ("c1", "c5")])
+    names = ", ".join([f"{m} in A" for m in ma] + [f"{m} in B" for m in mb])
     if not rows:
-        raise MvpError(f"{det}/{group}: no trial ran {ma} in A and {mb} in B")
-    r = np.array(rows, dtype=np.int64)
+        raise MvpError(f"{det}/{group}: no trial ran {names}")
+    return np.array(rows, dtype=np.int64)
+
+
+def paired_runs(
+    a: dict, b: dict, det: str, group: str, ma: str, mb: str, top_n: int = TOP_N, boot: int = 4000
+) -> tuple[dict[str, PairedDiff], int]:
+    """Pair two runs' metrics (``mvp results`` / ``mvp evaluate``) trial by trial: B.mb − A.ma.
+
+    The trials are those of :func:`paired_rows`.  Returns {"sr1"/"sr5": PairedDiff} and the
+    number of trials paired.
+    """
+    r = paired_rows(a, b, det, group, [ma], [mb])
     ca, cb = TrialCounts(r[:, 0], r[:, 1], top_n), TrialCounts(r[:, 2], r[:, 3], top_n)
     rng = np.random.default_rng([0, len(r)])
     return paired_bootstrap(ca, cb, rng, boot), len(r)
+
+
+def paired_runs_share(
+    a: dict, b: dict, det: str, group: str, ref: str, mb: str, top_n: int = TOP_N, boot: int = 4000
+) -> tuple[PairedDiff | None, int]:
+    """The share (%) of run A's ``ref`` gain over initial that run B's ``mb`` realises.
+
+    :func:`paired_share` on the trials of :func:`paired_rows` (whose initial outcomes are the
+    same in both runs): a new model (B: initial, optimized) against the label or the oracle of a
+    committed run (A), without running those again.  None when A's ``ref`` gains nothing.
+    """
+    r = paired_rows(a, b, det, group, ["initial", ref], [mb])
+    base, refc, mbc = (TrialCounts(r[:, k], r[:, k + 1], top_n) for k in (0, 2, 4))
+    rng = np.random.default_rng([1, len(r)])
+    return paired_share(base, mbc, refc, rng, boot), len(r)

@@ -8,6 +8,12 @@ view's outcomes, which shows they were the same trials, then prints the paired b
 difference::
 
     python scripts/compare_runs.py A.json B.json --method optimized [--method-a optimized]
+
+``--share REF`` (repeatable) also prints the share of A's REF gain over initial that B's method
+realises (``metrics.paired_runs_share``): a new model's run of ``initial,optimized`` against the
+label and oracle of a committed run, on the same trials, without running them again::
+
+    python scripts/compare_runs.py metrics/results.json new.json --share label --share oracle
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.errors import MvpError  # noqa: E402
-from pipeline.metrics import paired_runs  # noqa: E402
+from pipeline.metrics import paired_runs, paired_runs_share  # noqa: E402
 
 
 def main() -> None:
@@ -32,6 +38,13 @@ def main() -> None:
     ap.add_argument("--method-a", default=None)
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--bootstrap", type=int, default=4000)
+    ap.add_argument(
+        "--share",
+        action="append",
+        default=[],
+        metavar="REF",
+        help="also print the share of A's REF gain over initial realised by B's method",
+    )
     args = ap.parse_args()
     a, b = (json.loads(p.read_text()) for p in (args.a, args.b))
     ma = args.method_a or args.method
@@ -39,6 +52,7 @@ def main() -> None:
     print("| Detector | Group | ΔSR-5 [CI] | ΔSR-1 [CI] | trials |")
     print("|---|---|---|---|---|")
     rows = 0
+    pairs: list[tuple[str, str]] = []
     for det in a.get("per_trial", {}):
         for group in a["per_trial"][det]:
             if group not in b.get("per_trial", {}).get(det, {}):
@@ -47,12 +61,32 @@ def main() -> None:
             cell = [f"{d[k].diff:+.1f} [{d[k].low:+.1f}, {d[k].high:+.1f}]" for k in ("sr5", "sr1")]
             print(f"| {det} | {group} | {cell[0]} | {cell[1]} | {n} |")
             rows += 1
+            pairs.append((det, group))
     if not rows:
         missing = [str(p) for p, run in ((args.a, a), (args.b, b)) if not run.get("per_trial")]
         raise MvpError(
             f"no detector and group in both runs' per_trial counts ({', '.join(missing) or 'none'}"
             " without any); rerun with the current mvp results / mvp evaluate, which store them"
         )
+    for ref in args.share:
+        print(
+            f"\nshare of A's {ref} gain over initial realised by B's {args.method} (SR-5, 95 % CI)"
+        )
+        print("| Detector | Group | share % [CI] | trials |")
+        print("|---|---|---|---|")
+        for det, group in pairs:
+            if ref not in a["per_trial"][det][group]["c5"]:
+                print(f"| {det} | {group} | — (A did not run {ref}) | 0 |")
+                continue
+            sh, n = paired_runs_share(
+                a, b, det, group, ref, args.method, args.top_n, args.bootstrap
+            )
+            cell = (
+                "— (A's reference gains nothing)"
+                if sh is None
+                else (f"{sh.diff:.0f} [{sh.low:.0f}, {sh.high:.0f}]")
+            )
+            print(f"| {det} | {group} | {cell} | {n} |")
 
 
 if __name__ == "__main__":

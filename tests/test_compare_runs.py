@@ -13,7 +13,7 @@ import pytest
 from pipeline import evaluation as ev
 from pipeline.errors import MvpError
 from pipeline.evaluation.aggregate import finite
-from pipeline.metrics import paired_runs
+from pipeline.metrics import TrialCounts, paired_runs, paired_runs_share, paired_share
 from tests.test_evaluation import setup  # noqa: F401 (fixture)
 from tests.test_evaluation_results import _trial
 
@@ -101,3 +101,55 @@ def test_the_script_refuses_runs_without_per_trial_counts(setup, tmp_path, monke
     monkeypatch.setattr("sys.argv", argv)
     with pytest.raises(MvpError, match="old.json without any"):
         compare_runs.main()
+
+
+def test_share_of_a_committed_reference(setup):  # noqa: F811
+    """B's optimized against A's optimized as the reference: the share paired_share gives on the
+    same arrays; a run against itself realises exactly 100 % of its own gain."""
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    ma, mb, a, b = _runs(p, 1)
+    ma, mb = json.loads(json.dumps(finite(ma))), json.loads(json.dumps(finite(mb)))
+    sh, n = paired_runs_share(ma, mb, "antipodal", "similar", "optimized", "optimized", 5, 2000)
+    c5 = {
+        (k, m): np.array([sum(r.views[m].outcomes["antipodal"]) for r in rs])
+        for k, rs in (("a", a), ("b", b))
+        for m in ("initial", "optimized")
+    }
+    gain_b = np.mean(c5["b", "optimized"] - c5["a", "initial"])
+    gain_a = np.mean(c5["a", "optimized"] - c5["a", "initial"])
+    assert n == 300 and sh.diff == pytest.approx(100 * gain_b / gain_a)
+    c1 = np.zeros(300, dtype=np.int64)
+    want = paired_share(
+        *(TrialCounts(c1, c5[k], 5) for k in (("a", "initial"), ("b", "optimized"))),
+        TrialCounts(c1, c5["a", "optimized"], 5),
+        np.random.default_rng([1, 300]),
+        2000,
+    )
+    assert (sh.diff, sh.low, sh.high) == pytest.approx((want.diff, want.low, want.high))
+    assert sh.low < sh.diff < sh.high and sh.diff > 100  # B gains more than A
+    same, _ = paired_runs_share(ma, ma, "antipodal", "similar", "optimized", "optimized", 5, 500)
+    assert (same.diff, same.low, same.high) == pytest.approx((100.0, 100.0, 100.0))
+    with pytest.raises(MvpError, match="'oracle' not in run A"):
+        paired_runs_share(ma, mb, "antipodal", "similar", "oracle", "optimized", 5, 100)
+
+
+def test_the_script_prints_the_share_table(setup, tmp_path, monkeypatch, capsys):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    ma, mb, _, _ = _runs(p, 1)
+    for name, m in (("a.json", ma), ("b.json", mb)):
+        (tmp_path / name).write_text(json.dumps(finite(m)))
+    argv = ["compare_runs", str(tmp_path / "a.json"), str(tmp_path / "b.json")]
+    monkeypatch.setattr("sys.argv", [*argv, "--share", "optimized", "--share", "label"])
+    compare_runs.main()
+    out = capsys.readouterr().out
+    sh, n = paired_runs_share(
+        *(json.loads((tmp_path / f).read_text()) for f in ("a.json", "b.json")),
+        "antipodal",
+        "similar",
+        "optimized",
+        "optimized",
+        5,
+        4000,
+    )
+    assert f"| antipodal | similar | {sh.diff:.0f} [{sh.low:.0f}, {sh.high:.0f}] | {n} |" in out
+    assert "| antipodal | similar | — (A did not run label) | 0 |" in out

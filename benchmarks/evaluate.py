@@ -144,6 +144,7 @@ def main() -> dict:
     # Execution is deterministic, so all three replay the very same steps and contact load.
     walls: dict[str, list[float]] = {"numpy": [], "compiled": [], "instrumented": []}
     shares: list[float] = []
+    inside: list[float] = []  # seconds inside mj_step, per instrumented run
     for _ in range(ROUNDS):
         undo = numpy_checks()
         try:
@@ -167,12 +168,13 @@ def main() -> dict:
         walls["compiled"].append(wall_c)
         walls["instrumented"].append(wall_i)
         shares.append(inner[0] / wall_i)  # the share of this run's wall time inside mj_step
+        inside.append(inner[0])
     wall = statistics.median(walls["compiled"])
     ms_numpy = 1000 * statistics.median(walls["numpy"]) / N_GRASPS
     ms_compiled = 1000 * wall / N_GRASPS
     grasp_rate = steps / wall
     physics_share = statistics.median(shares)
-    bare_same = grasp_rate / physics_share
+    bare_same = steps / statistics.median(inside)  # the same steps, only their mj_step time
 
     # reference rates from two fixed states: S0 (hand parked) and holding (end of a success)
     physics.reset(model, data, s0)

@@ -64,14 +64,17 @@ def test_runs_on_other_trials_are_refused(setup):  # noqa: F811
         paired_runs(ma, ma, "antipodal", "similar", "optimized", "label", 5, 100)
 
 
-def test_the_script_prints_the_paired_table(setup, tmp_path, monkeypatch, capsys):  # noqa: F811
+def _script_argv(setup, tmp_path) -> list[str]:  # noqa: F811
+    """compare_runs' argv on two runs written as a.json / b.json (B gains on odd trials)."""
     p, _ = setup(evaluate__detectors=["antipodal"])
     ma, mb, _, _ = _runs(p, 1)
     for name, m in (("a.json", ma), ("b.json", mb)):
         (tmp_path / name).write_text(json.dumps(finite(m)))
-    monkeypatch.setattr(
-        "sys.argv", ["compare_runs", str(tmp_path / "a.json"), str(tmp_path / "b.json")]
-    )
+    return ["compare_runs", str(tmp_path / "a.json"), str(tmp_path / "b.json")]
+
+
+def test_the_script_prints_the_paired_table(setup, tmp_path, monkeypatch, capsys):  # noqa: F811
+    monkeypatch.setattr("sys.argv", _script_argv(setup, tmp_path))
     compare_runs.main()
     rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| antipodal")]
     d, n = paired_runs(
@@ -134,12 +137,8 @@ def test_share_of_a_committed_reference(setup):  # noqa: F811
 
 
 def test_the_script_prints_the_share_table(setup, tmp_path, monkeypatch, capsys):  # noqa: F811
-    p, _ = setup(evaluate__detectors=["antipodal"])
-    ma, mb, _, _ = _runs(p, 1)
-    for name, m in (("a.json", ma), ("b.json", mb)):
-        (tmp_path / name).write_text(json.dumps(finite(m)))
-    argv = ["compare_runs", str(tmp_path / "a.json"), str(tmp_path / "b.json")]
-    monkeypatch.setattr("sys.argv", [*argv, "--share", "optimized", "--share", "label"])
+    argv = [*_script_argv(setup, tmp_path), "--share", "optimized", "--share", "label"]
+    monkeypatch.setattr("sys.argv", argv)
     compare_runs.main()
     out = capsys.readouterr().out
     sh, n = paired_runs_share(

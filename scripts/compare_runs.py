@@ -51,8 +51,7 @@ def main() -> None:
     print(f"B ({args.b}) {args.method} − A ({args.a}) {ma}, paired, 95 % CI, SR points")
     print("| Detector | Group | ΔSR-5 [CI] | ΔSR-1 [CI] | trials |")
     print("|---|---|---|---|---|")
-    rows = 0
-    pairs: list[tuple[str, str]] = []
+    pairs: list[tuple[str, str]] = []  # (detector, group) in both runs
     for det in a.get("per_trial", {}):
         for group in a["per_trial"][det]:
             if group not in b.get("per_trial", {}).get(det, {}):
@@ -60,9 +59,8 @@ def main() -> None:
             d, n = paired_runs(a, b, det, group, ma, args.method, args.top_n, args.bootstrap)
             cell = [f"{d[k].diff:+.1f} [{d[k].low:+.1f}, {d[k].high:+.1f}]" for k in ("sr5", "sr1")]
             print(f"| {det} | {group} | {cell[0]} | {cell[1]} | {n} |")
-            rows += 1
             pairs.append((det, group))
-    if not rows:
+    if not pairs:
         missing = [str(p) for p, run in ((args.a, a), (args.b, b)) if not run.get("per_trial")]
         raise MvpError(
             f"no detector and group in both runs' per_trial counts ({', '.join(missing) or 'none'}"

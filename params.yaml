@@ -54,7 +54,7 @@ optimum:
   eps_scale: 1.5          # DBSCAN eps = eps_scale x median 4-NN distance of the top-M views
   min_samples: 4
 samples:
-  count: 3000             # total samples (paper 17k)
+  count: 6000             # total samples (paper 17k); 3000 until session 21 (README, "The 6000-sample default")
   test_fraction: 0.1
   shard_size: 256
   chunk_size: 1
@@ -88,12 +88,12 @@ model:
   dropout: 0.0
   backbone_checkpoint: null
 train:
-  epochs: 8
+  epochs: 5               # 6000 samples x 5 = 27k sample passes (3000 x 8 = 21.6k before session 21)
   batch_size: 32
   lr: 0.0005
   backbone_lr: null       # null = train.lr (from scratch); 5e-6 with a pre-trained backbone
   weight_decay: 0.0001
-  step_size: 2           # paper: x0.7 every 20 of 100 epochs; compressed to the 8 here
+  step_size: 1           # paper: x0.7 every 20 of 100 epochs; compressed to every epoch of the 5 here
   gamma: 0.7
   lambda_rot: 0.1         # Eq. 3 weight of the rotation term (1.0 let it dominate the loss ~12x)
   num_workers: 0

@@ -178,7 +178,7 @@ class OptimumConfig(_Section):
 
 
 class SamplesConfig(_Section):
-    count: int = Field(3000, ge=1, description="total samples (paper 17k)")
+    count: int = Field(6000, ge=1, description="total samples (paper 17k)")
     test_fraction: float = Field(0.1, ge=0, lt=1)
     shard_size: int = Field(256, ge=1, description="samples per Zarr shard")
     chunk_size: int = Field(1, ge=1, description="samples per Zarr chunk inside a shard")
@@ -269,13 +269,13 @@ class ModelConfig(_Section):
 
 
 class TrainConfig(_Section):
-    epochs: int = Field(8, ge=1)
+    epochs: int = Field(5, ge=1)
     batch_size: int = Field(32, ge=1)
     lr: float = Field(5e-4, gt=0)
     backbone_lr: float | None = Field(None, description="null = train.lr (from scratch)")
     weight_decay: float = Field(1e-4, ge=0)
     step_size: int = Field(
-        2, ge=1, description="epochs per x gamma (paper: 20 of 100 epochs; 2 of the default 8)"
+        1, ge=1, description="epochs per x gamma (paper: 20 of 100 epochs; 1 of the default 5)"
     )
     gamma: float = Field(0.7, gt=0, le=1)
     lambda_rot: float = Field(0.1, ge=0, description="Eq. 3 weight of the rotation term")

@@ -32,7 +32,8 @@ paper: $(STAMP)  ## the paper's profile (1500 views, 17k samples, 100 epochs, 12
 
 # the paper's ablations (Tables II-VII) on the `make results` protocol: each variant trained on the
 # workspace's samples and run on the same results.trials paired trials per group (initial and
-# MVPNet views, both detectors; ~75 min on 2 cores); the full model is `dvc repro train`'s.
+# MVPNet views, both detectors; 89 min on the 6000-sample default, session 22); the full model
+# is `dvc repro train`'s.
 # ABLATION_ARGS: e.g. --only mask_only, or --set train.epochs=4 for every variant
 ABLATION_ARGS ?=
 

@@ -23,6 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.errors import MvpError  # noqa: E402
+from pipeline.io import atomic_file  # noqa: E402
 from pipeline.metrics import paired_runs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -124,11 +125,11 @@ def plot(rows: list[tuple[Run, dict]], out: Path) -> None:
     axes[1].legend(handles=handles, loc="lower right", fontsize=8)
     fig.suptitle("More training samples: test error and the relook's gain (paired 95 % intervals)")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(out)
+    try:
+        with atomic_file(out) as tmp:  # the temporary's name has no .png: say the format
+            fig.savefig(tmp, dpi=110, format="png")
+    finally:
+        plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -123,6 +123,67 @@ def _hull(points: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray, float
     return verts, faces, float(hull.volume)
 
 
+def _rest_on(verts: np.ndarray, com: np.ndarray, normal: np.ndarray, min_margin: float):
+    """The hull resting on the facet plane of outward ``normal`` (unnormalised): ``(key, unit
+    normal, height)``, or None when the plane touches fewer than three vertices or its support
+    polygon is degenerate.  ``key`` orders the candidates of :func:`stable_rest`:
+    ``(stable, height)`` for a stable facet (``margin >= min_margin``), ``(False, margin)``
+    otherwise, so any stable facet beats every unstable one."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    normal = normal / np.linalg.norm(normal)
+    d = verts @ normal
+    on = verts[d > d.max() - 1e-4]  # support polygon's vertices
+    if len(on) < 3:
+        return None
+    # 2-D frame in the plane
+    u = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    poly = np.stack([on @ u, on @ v], axis=1)
+    try:
+        h2 = ConvexHull(poly)
+    except (QhullError, ValueError):
+        return None
+    pc = np.array([com @ u, com @ v])
+    # signed distances to each edge line (positive inside)
+    margin = float(np.min(-(h2.equations[:, :2] @ pc + h2.equations[:, 2])))
+    height = float(d.max() - d.min())
+    key = (margin >= min_margin, height if margin >= min_margin else margin)
+    return key, normal, height
+
+
+# The vectorised heights and projections of `_plane_bounds` differ from `_rest_on`'s by
+# rounding, ~1e-16 m; this slack keeps every bound on the safe side.
+_SLACK_M = 1e-9
+
+
+def _plane_bounds(verts: np.ndarray, com: np.ndarray, normals: np.ndarray):
+    """For every plane of :func:`stable_rest` at once: the hull's height on it and an upper
+    bound on its margin (both to rounding).  The ball of radius ``margin`` about a projected
+    centroid with a positive margin lies in the support polygon, hence in its bounding box in
+    any in-plane axes: the margin is at most the centroid's room to that box's sides, and at
+    most 0 when there is no room.  A plane whose bound is below ``min_margin`` is unstable, and
+    one whose bound is below the best margin found cannot beat it; :func:`_rest_on` need not
+    build either's polygon hull."""
+    unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    d = verts @ unit.T  # (V, N)
+    top = d.max(axis=0)
+    height = top - d.min(axis=0)
+    on = d > top - 1e-4 - _SLACK_M  # a superset of each support polygon's vertices
+    helper = np.where(np.abs(unit[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(unit, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    w = np.cross(unit, u)
+    room = np.full(len(normals), np.inf)
+    for axis in (u, w):
+        x = verts @ axis.T  # (V, N)
+        c = axis @ com
+        room = np.minimum(room, c - np.where(on, x, np.inf).min(axis=0))
+        room = np.minimum(room, np.where(on, x, -np.inf).max(axis=0) - c)
+    return height, np.maximum(room, 0.0) + _SLACK_M
+
+
 def stable_rest(verts: np.ndarray, faces: np.ndarray, min_margin: float = 0.004):
     """The most upright quasi-static resting pose of a convex hull.
 
@@ -132,37 +193,43 @@ def stable_rest(verts: np.ndarray, faces: np.ndarray, min_margin: float = 0.004)
     the tallest object wins ("resting upright", so side views see a graspable extent); if none
     has that margin, the most stable facet.  Returns (quat w-x-y-z turning the facet normal to
     -z, resting height in metres).
+
+    The answer is that of evaluating :func:`_rest_on` on every plane and keeping the largest key
+    (the first plane, in ``np.unique`` order, among equal keys).  The search visits the planes
+    tallest first and stops once no remaining plane can be taller than the best stable one, so
+    a hull of a few hundred planes builds a handful of support-polygon hulls instead of one per
+    plane; planes that cannot be stable (:func:`_plane_bounds`) are skipped without one.  A hull
+    with no stable plane visits its planes in the order of their bound on the margin, and stops
+    in the same way (docs/architecture.md, "Stage start-up"; ``tests/test_catalog.py`` checks the
+    answer against the exhaustive search).
     """
-    from scipy.spatial import ConvexHull, QhullError
     from scipy.spatial.transform import Rotation
 
     a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
     n = np.cross(b - a, c - a)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     com = verts.mean(axis=0)
-    best = None
-    for normal in np.unique(np.round(n, 3), axis=0):
-        normal = normal / np.linalg.norm(normal)
-        d = verts @ normal
-        on = verts[d > d.max() - 1e-4]  # support polygon's vertices
-        if len(on) < 3:
-            continue
-        # 2-D frame in the plane
-        u = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
-        u /= np.linalg.norm(u)
-        v = np.cross(normal, u)
-        poly = np.stack([on @ u, on @ v], axis=1)
-        try:
-            h2 = ConvexHull(poly)
-        except (QhullError, ValueError):
-            continue
-        pc = np.array([com @ u, com @ v])
-        # signed distances to each edge line (positive inside)
-        margin = float(np.min(-(h2.equations[:, :2] @ pc + h2.equations[:, 2])))
-        height = float(d.max() - d.min())
-        key = (margin >= min_margin, height if margin >= min_margin else margin)
-        if best is None or key > best[0]:
-            best = (key, normal, height)
+    normals = np.unique(np.round(n, 3), axis=0)
+    best, best_i = None, -1
+
+    def visit(i: int) -> None:
+        nonlocal best, best_i
+        r = _rest_on(verts, com, normals[i], min_margin)
+        if r is not None and (best is None or r[0] > best[0] or (r[0] == best[0] and i < best_i)):
+            best, best_i = r, i
+
+    height, bound = _plane_bounds(verts, com, normals)
+    for i in np.argsort(-height, kind="stable"):
+        if best is not None and best[0][0] and height[i] < best[2] - _SLACK_M:
+            break  # sorted: no later plane is tall enough to beat the best stable one
+        if bound[i] >= min_margin:  # else it cannot be stable
+            visit(int(i))
+    if best is None or not best[0][0]:  # no stable plane: the most stable of them all
+        best, best_i = None, -1
+        for i in np.argsort(-bound, kind="stable"):
+            if best is not None and bound[i] < best[0][1]:
+                break  # sorted: no later plane can have a larger margin
+            visit(int(i))
     if best is None:
         return np.array([1.0, 0.0, 0.0, 0.0]), float(verts[:, 2].max() - verts[:, 2].min())
     _, normal, height = best

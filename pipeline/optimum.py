@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.config import OptimumConfig
+from pipeline.config import ComputeConfig, OptimumConfig
 from pipeline.errors import MvpError
 from pipeline.geometry import quat_to_matrix
 from pipeline.io import atomic_dir, write_json
@@ -165,10 +165,19 @@ def with_yaw_bins(bins: list[dict[str, Any]], top: int) -> dict[str, Any]:
     return {**{k: v for k, v in bins[top].items() if k != "yaw_deg"}, "yaw_bins": bins}
 
 
-def plot_object(
-    path: Path, object_id: str, positions: np.ndarray, scores: np.ndarray, rec: dict[str, Any]
-) -> None:
-    """Paper Fig. 4 for one object: 3D scatter + three projections, optimum starred."""
+def _figure_task(args: tuple) -> bytes:
+    """One dask task of :func:`run_optimum`: a figure's PNG bytes, which the stage's own
+    process writes (a worker on another machine cannot reach its folder)."""
+    return figure_png(*args)
+
+
+def figure_png(
+    object_id: str, positions: np.ndarray, scores: np.ndarray, rec: dict[str, Any]
+) -> bytes:
+    """Paper Fig. 4 for one object as PNG bytes: 3D scatter + three projections, optimum
+    starred.  The same bytes in any process (no timestamp or software metadata)."""
+    import io
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -200,8 +209,10 @@ def plot_object(
         ax2.set_aspect("equal", adjustable="datalim")
     fig.colorbar(sc, ax=fig.axes, shrink=0.6, label="view score")
     fig.suptitle(f"{object_id}: {rec['status']} (cluster {rec['cluster_size']}/{rec['top_m']})")
-    fig.savefig(path, metadata={"Software": None})
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
     plt.close(fig)
+    return buf.getvalue()
 
 
 def run_optimum(
@@ -210,8 +221,12 @@ def run_optimum(
     optima_path: Path | str,
     plots_dir: Path | str | None,
     cfg: OptimumConfig,
+    compute: ComputeConfig | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Optimum of every object in ``scores_dir``; writes ``optima_path`` and the figures."""
+    """Optimum of every object in ``scores_dir``; writes ``optima_path`` and the figures.
+
+    The clustering takes a few seconds in this process; the figures (0.55 s each, ~45 s for
+    the default's 83 objects on one core) are drawn on ``compute``'s workers (None: here)."""
     from pipeline.dataset.schema import VIEW_YAW
     from pipeline.scoring import load_object, object_ids, open_views, read_scores, view_obj_poses
 
@@ -257,7 +272,12 @@ def run_optimum(
         plot_data.append((object_id, pos, agg[canon], rec))
     write_json(optima_path, results)
     if plots_dir is not None:
+        from pipeline.parallel import map_items
+
+        tasks = [(oid, pos, np.nan_to_num(agg), rec) for oid, pos, agg, rec in plot_data]
+        compute = compute or ComputeConfig(scheduler="synchronous")
+        pngs = map_items(_figure_task, tasks, compute, desc="optimum figures")
         with atomic_dir(plots_dir) as tmp:
-            for object_id, pos, agg, rec in plot_data:
-                plot_object(tmp / f"{object_id}.png", object_id, pos, np.nan_to_num(agg), rec)
+            for (object_id, *_), png in zip(tasks, pngs, strict=True):
+                (tmp / f"{object_id}.png").write_bytes(png)
     return results

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from stages._common import ParamsOpt, clean_errors
+from stages._common import ParamsOpt, SchedulerOpt, WorkersOpt, clean_errors, compute_of
 
 
 @clean_errors
@@ -27,14 +27,17 @@ def optimum(
         Path, typer.Option("--plots", help="output folder of per-object view-score figures")
     ] = Path("plots/views"),
     params: ParamsOpt = Path("params.yaml"),
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
 ) -> None:
     """Largest DBSCAN cluster of the optimum.top_m best views, in the object frame (Eq. 1);
-    optimum.top_m <= 4: each object's best single view."""
+    optimum.top_m <= 4: each object's best single view.  The figures are drawn on the
+    compute workers."""
     from pipeline.config import load_params
     from pipeline.optimum import NEIGHBOURS, run_optimum
 
     p = load_params(params)
-    res = run_optimum(views, scores, optima, plots, p.optimum)
+    res = run_optimum(views, scores, optima, plots, p.optimum, compute_of(p, workers, scheduler))
     counts = Counter(r["status"] for r in res.values())
     typer.echo(f"optimum: {len(res)} objects {dict(sorted(counts.items()))} -> {optima}")
     if p.optimum.top_m <= NEIGHBOURS:

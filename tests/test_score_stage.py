@@ -131,6 +131,16 @@ def test_score_then_optimum(workspace):
     assert np.all(np.isfinite(res["boxa"]["position"]))
     assert sorted(p.name for p in plots.iterdir()) == ["boxa.png", "hidden.png"]
 
+    # the figures drawn on two dask workers: the same bytes, the same optima
+    args = ["--views", views, "--scores", scores, "--params", params]
+    out2 = ["--optima", tmp / "optima2.json", "--plots", tmp / "plots2"]
+    r = run("optimum", *args, *out2, "--scheduler", "local", "--workers", "2")
+    assert r.exit_code == 0, r.output
+    assert (tmp / "optima2.json").read_bytes() == optima.read_bytes()
+    for name in ("boxa.png", "hidden.png"):
+        png = (plots / name).read_bytes()
+        assert png.startswith(b"\x89PNG") and (tmp / "plots2" / name).read_bytes() == png
+
 
 def test_unknown_quality_is_a_clear_error(workspace):
     tmp, views, params = workspace

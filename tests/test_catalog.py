@@ -1,4 +1,5 @@
-"""The catalog's resting-pose search: the pruned search gives the exhaustive search's answer."""
+"""The catalog's resting-pose search: the pruned search gives the exhaustive search's answer
+(:func:`pipeline.sim.catalog.stable_rest_exhaustive`, the specification)."""
 
 from __future__ import annotations
 
@@ -8,28 +9,8 @@ from scipy.spatial import ConvexHull
 
 from pipeline.config import ObjectsConfig
 from pipeline.sim import catalog
-from pipeline.sim.catalog import _rest_on, stable_rest
-
-
-def exhaustive_rest(verts: np.ndarray, faces: np.ndarray, min_margin: float = 0.004):
-    """The specification: every plane through :func:`_rest_on`, the largest key, the first
-    plane in ``np.unique`` order among equal keys (the search as it was before pruning)."""
-    from scipy.spatial.transform import Rotation
-
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    n = np.cross(b - a, c - a)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    com = verts.mean(axis=0)
-    best = None
-    for normal in np.unique(np.round(n, 3), axis=0):
-        r = _rest_on(verts, com, normal, min_margin)
-        if r is not None and (best is None or r[0] > best[0]):
-            best = r
-    if best is None:
-        return np.array([1.0, 0.0, 0.0, 0.0]), float(verts[:, 2].max() - verts[:, 2].min())
-    rot, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [best[1]])
-    q = rot.as_quat(scalar_first=True)
-    return (q if q[0] >= 0 else -q), best[2]
+from pipeline.sim.catalog import stable_rest
+from pipeline.sim.catalog import stable_rest_exhaustive as exhaustive_rest
 
 
 def hull_of(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

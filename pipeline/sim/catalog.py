@@ -184,6 +184,42 @@ def _plane_bounds(verts: np.ndarray, com: np.ndarray, normals: np.ndarray):
     return height, np.maximum(room, 0.0) + _SLACK_M
 
 
+def _planes(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The hull's facet planes (coplanar triangles merged: normals rounded to 1e-3, in
+    ``np.unique`` order, unnormalised) and its vertex centroid."""
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return np.unique(np.round(n, 3), axis=0), verts.mean(axis=0)
+
+
+def _rest_pose(verts: np.ndarray, best) -> tuple[np.ndarray, float]:
+    """(quat w-x-y-z turning the chosen plane's normal to -z, height) of a :func:`_rest_on`
+    result; no plane at all: the identity and the hull's z extent."""
+    from scipy.spatial.transform import Rotation
+
+    if best is None:
+        return np.array([1.0, 0.0, 0.0, 0.0]), float(verts[:, 2].max() - verts[:, 2].min())
+    _, normal, height = best
+    rot, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [normal])
+    q = rot.as_quat(scalar_first=True)
+    return (q if q[0] >= 0 else -q), height
+
+
+def stable_rest_exhaustive(verts: np.ndarray, faces: np.ndarray, min_margin: float = 0.004):
+    """:func:`stable_rest`'s specification: every plane through :func:`_rest_on`, the largest
+    key, the first plane among equal keys.  A support-polygon hull per plane (the default
+    catalog's 145 candidate hulls have 18.8k planes); kept for the tests and
+    ``benchmarks/catalog.py``."""
+    normals, com = _planes(verts, faces)
+    best = None
+    for normal in normals:
+        r = _rest_on(verts, com, normal, min_margin)
+        if r is not None and (best is None or r[0] > best[0]):
+            best = r
+    return _rest_pose(verts, best)
+
+
 def stable_rest(verts: np.ndarray, faces: np.ndarray, min_margin: float = 0.004):
     """The most upright quasi-static resting pose of a convex hull.
 
@@ -194,22 +230,16 @@ def stable_rest(verts: np.ndarray, faces: np.ndarray, min_margin: float = 0.004)
     has that margin, the most stable facet.  Returns (quat w-x-y-z turning the facet normal to
     -z, resting height in metres).
 
-    The answer is that of evaluating :func:`_rest_on` on every plane and keeping the largest key
-    (the first plane, in ``np.unique`` order, among equal keys).  The search visits the planes
+    The answer is :func:`stable_rest_exhaustive`'s: :func:`_rest_on` on every plane, the
+    largest key (the first plane, in ``np.unique`` order, among equal keys).  The search visits the planes
     tallest first and stops once no remaining plane can be taller than the best stable one, so
     a hull of a few hundred planes builds a handful of support-polygon hulls instead of one per
     plane; planes that cannot be stable (:func:`_plane_bounds`) are skipped without one.  A hull
     with no stable plane visits its planes in the order of their bound on the margin, and stops
-    in the same way (docs/architecture.md, "Stage start-up"; ``tests/test_catalog.py`` checks the
-    answer against the exhaustive search).
+    in the same way (docs/architecture.md, "Stage start-up"; ``tests/test_catalog.py`` compares the two,
+    ``benchmarks/catalog.py`` times them).
     """
-    from scipy.spatial.transform import Rotation
-
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    n = np.cross(b - a, c - a)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    com = verts.mean(axis=0)
-    normals = np.unique(np.round(n, 3), axis=0)
+    normals, com = _planes(verts, faces)
     best, best_i = None, -1
 
     def visit(i: int) -> None:
@@ -230,12 +260,7 @@ def stable_rest(verts: np.ndarray, faces: np.ndarray, min_margin: float = 0.004)
             if best is not None and bound[i] < best[0][1]:
                 break  # sorted: no later plane can have a larger margin
             visit(int(i))
-    if best is None:
-        return np.array([1.0, 0.0, 0.0, 0.0]), float(verts[:, 2].max() - verts[:, 2].min())
-    _, normal, height = best
-    rot, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [normal])
-    q = rot.as_quat(scalar_first=True)
-    return (q if q[0] >= 0 else -q), height
+    return _rest_pose(verts, best)
 
 
 def object_id(path: Path, scale: float) -> str:

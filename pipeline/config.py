@@ -181,7 +181,13 @@ class SamplesConfig(_Section):
     count: int = Field(6000, ge=1, description="total samples (paper 17k)")
     test_fraction: float = Field(0.1, ge=0, lt=1)
     shard_size: int = Field(256, ge=1, description="samples per Zarr shard")
-    chunk_size: int = Field(1, ge=1, description="samples per Zarr chunk inside a shard")
+    chunk_size: int | None = Field(
+        None,
+        ge=1,
+        description="samples per Zarr chunk inside a shard; null = the whole shard, one decode "
+        "per shard and array (1 = a chunk per sample: reading the default's training split took "
+        "23 s instead of 0.8 s)",
+    )
     n_points: int = Field(1024, ge=16)
     mask_size: int = Field(96, ge=16)
     dropout_max: float = Field(0.2, ge=0, lt=1, description="random point dropout fraction, max")
@@ -213,8 +219,9 @@ class SamplesConfig(_Section):
         _check_range("samples.position_jitter_m", self.position_jitter_m)
         _check_range("samples.scale_range", self.scale_range, lo=0.1)
         _check_range("samples.light_intensity", self.light_intensity, lo=0.0)
-        if self.chunk_size > self.shard_size or self.shard_size % self.chunk_size:
-            raise ValueError("samples.chunk_size must divide samples.shard_size")
+        c = self.chunk_size
+        if c is not None and (c > self.shard_size or self.shard_size % c):
+            raise ValueError("samples.chunk_size must divide samples.shard_size (or be null)")
         return self
 
 

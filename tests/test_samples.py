@@ -50,7 +50,8 @@ def test_label_round_trip_and_layout(tmp_path, params_file):
     assert n_train + n_test == 48 and n_test == 5
     g = root["train"]
     assert g["points"].shape == (n_train, 128, 3)
-    assert g["points"].shards[0] == 16 and g["points"].chunks[0] == 1
+    # samples.chunk_size null (the default): one chunk per shard, one decode per shard
+    assert g["points"].shards[0] == 16 and g["points"].chunks[0] == 16
     cams, objs = g["cam_pose"][:], g["obj_pose"][:]
     dts, dqs, p = g["delta_t"][:], g["delta_q"][:], g["p_cam_obj"][:]
     for k in range(n_train):
@@ -158,3 +159,21 @@ def test_rgb_randomised_and_other_arrays_unchanged(tmp_path, params_file):
 def test_light_intensity_range_checked(tmp_path, params_file):
     with pytest.raises(MvpError, match="samples.light_intensity"):
         load_params(params_file(samples__light_intensity=[0.9, 0.3]))
+
+
+def test_chunk_size_changes_the_layout_not_the_samples(tmp_path, params_file):
+    """samples.chunk_size 1 (a chunk per sample, the layout before session 23) against the
+    default's whole-shard chunks: the same arrays, only the chunking differs."""
+    whole = load_params(params_file(samples__count=40))
+    per_sample = load_params(params_file(samples__count=40, samples__chunk_size=1))
+    out_a, sa = _run(whole, tmp_path, "whole")
+    out_b, sb = _run(per_sample, tmp_path, "per_sample")
+    assert json.dumps(sa, sort_keys=True) == json.dumps(sb, sort_keys=True)
+    a, b = zarr.open_group(str(out_a), mode="r"), zarr.open_group(str(out_b), mode="r")
+    for split in ("train", "test"):
+        for name in a[split].array_keys():
+            x, y = a[split][name], b[split][name]
+            assert y.chunks[0] == 1 and x.chunks[0] == x.shards[0] == y.shards[0]
+            np.testing.assert_array_equal(x[:], y[:])
+    with pytest.raises(MvpError, match="samples.chunk_size must divide"):
+        load_params(params_file(samples__chunk_size=5))

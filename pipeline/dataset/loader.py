@@ -100,10 +100,12 @@ class SamplesDataset(IterableDataset):
         shuffle: permute shards per epoch and shuffle samples inside a buffer of ``buffer`` items.
         seed: the run's seed; the epoch (:meth:`set_epoch`) and worker id key the generators.
         cache: a dict, owned by the caller, that keeps each shard's decoded block after its
-            first read (datasets of the same store and split may share one).  A store's samples
-            are one Zarr chunk each (``samples.chunk_size``), so reading a split costs one
-            decode per sample and array: about 2.5 ms a sample on a CPU, a sixth of a training
-            epoch at the default, which the cache pays once per run instead of once per epoch.
+            first read (datasets of the same store and split may share one).  A store written
+            with ``samples.chunk_size: 1`` (the default until session 23) holds one Zarr chunk
+            per sample, and reading a split costs a decode per sample and array: about 2.5 ms a
+            sample on a CPU, a sixth of a training epoch, which the cache pays once per run
+            instead of once per epoch.  The default's whole-shard chunks cost one decode per
+            shard (0.8 s for the default's training split, against 23 s).
             Same items, same order (the shuffle acts on shards and items, not on reads).  In a
             loader worker process the cache lives only as long as the worker.
     """

@@ -363,7 +363,7 @@ def create_store(path: Path, params: Params, object_ids: list[str], intrinsics: 
         for name in SAMPLE_ARRAYS + ((RGB_ARRAY,) if c.rgb else ()):
             tail, dtype = _shape_of(name, params)
             shard = min(c.shard_size, max(n, 1))
-            chunk = min(c.chunk_size, shard)
+            chunk = shard if c.chunk_size is None else min(c.chunk_size, shard)
             shard -= shard % chunk
             g.create_array(
                 name,

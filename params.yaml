@@ -57,7 +57,7 @@ samples:
   count: 6000             # total samples (paper 17k); 3000 until session 21 (README, "The 6000-sample default")
   test_fraction: 0.1
   shard_size: 256
-  chunk_size: null        # samples per Zarr chunk in a shard; null = the whole shard (1: a chunk per sample, 29x slower to read)
+  chunk_size: null        # samples per Zarr chunk in a shard; null = the whole shard (1: a chunk per sample, 42x slower to read: benchmarks/store_read.py)
   n_points: 1024
   mask_size: 96
   dropout_max: 0.2

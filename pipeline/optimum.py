@@ -270,14 +270,16 @@ def run_optimum(
             rec = with_yaw_bins(bins, int(np.searchsorted(np.unique(yaws), yaws[0])))
         results[object_id] = rec
         plot_data.append((object_id, pos, agg[canon], rec))
-    write_json(optima_path, results)
-    if plots_dir is not None:
+    pngs: list[bytes] = []
+    if plots_dir is not None:  # drawn before anything is written: a failed figure leaves no output
         from pipeline.parallel import map_items
 
         tasks = [(oid, pos, np.nan_to_num(agg), rec) for oid, pos, agg, rec in plot_data]
         compute = compute or ComputeConfig(scheduler="synchronous")
         pngs = map_items(_figure_task, tasks, compute, desc="optimum figures")
+    write_json(optima_path, results)
+    if plots_dir is not None:
         with atomic_dir(plots_dir) as tmp:
-            for (object_id, *_), png in zip(tasks, pngs, strict=True):
+            for (object_id, *_), png in zip(plot_data, pngs, strict=True):
                 (tmp / f"{object_id}.png").write_bytes(png)
     return results

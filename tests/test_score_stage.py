@@ -142,6 +142,27 @@ def test_score_then_optimum(workspace):
         assert png.startswith(b"\x89PNG") and (tmp / "plots2" / name).read_bytes() == png
 
 
+def test_failed_figure_leaves_no_optima(workspace, monkeypatch):
+    """The figures are drawn before anything is written: a figure that fails leaves neither
+    optima.json nor the plots folder for DVC to take as finished."""
+    import pipeline.optimum
+    from pipeline.errors import MvpError
+
+    tmp, views, params = workspace
+    scores = tmp / "scores"
+    assert run("score", "--views", views, "--scores", scores, "--params", params).exit_code == 0
+
+    def broken(*args):
+        raise MvpError("figure: no room on the canvas")
+
+    monkeypatch.setattr(pipeline.optimum, "figure_png", broken)
+    optima, plots = tmp / "optima.json", tmp / "plots"
+    args = ["--views", views, "--scores", scores, "--optima", optima, "--plots", plots]
+    r = run("optimum", *args, "--params", params)
+    assert r.exit_code != 0 and "no room on the canvas" in r.output
+    assert not optima.exists() and not plots.exists()
+
+
 def test_unknown_quality_is_a_clear_error(workspace):
     tmp, views, params = workspace
     raw = yaml.safe_load(params.read_text())

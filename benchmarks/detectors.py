@@ -1,9 +1,10 @@
 """The weight-free grasp detectors against their numpy references, in one process, interleaved.
 
 ``detect_reference_over_ours``: seconds per view of the antipodal and TSDF detectors together
-with the numpy / per-grasp reference helpers (``collision.points_in_boxes_reference``; the TSDF
-detector's ``_swept_boxes_reference``, ``_inside_any_numpy`` and
-``_candidate_frames_reference``) ÷ with the compiled and vectorised ones the pipeline runs.
+with the numpy / per-grasp reference helpers (``collision.points_in_boxes_reference``, the
+antipodal z-buffer's k-d tree ``antipodal.nn_distances_reference``; the TSDF detector's
+``_swept_boxes_reference``, ``_inside_any_numpy`` and ``_candidate_frames_reference``) ÷ with
+the compiled and vectorised ones the pipeline runs.
 Every round asserts that both give the same grasps, bit for bit.  Also reported per detector.
 
 The views are the evaluation's own: trial scenes of ``mvp results`` (``draw_scene``: a similar
@@ -25,7 +26,7 @@ import time
 import numpy as np
 
 from pipeline import bench
-from pipeline.grasps import collision
+from pipeline.grasps import antipodal, collision
 from pipeline.grasps import tsdf_detector as TD
 
 VIEWS = 3  # per trial: the initial camera and two sampled positions
@@ -61,11 +62,13 @@ def reference_helpers():
     """Switch the detectors to the reference helpers; returns the undo."""
     saved = (
         collision.points_in_boxes,
+        antipodal.nn_distances,
         TD._swept_boxes,
         TD._inside_any,
         TD._candidate_frames,
     )
     collision.points_in_boxes = collision.points_in_boxes_reference
+    antipodal.nn_distances = antipodal.nn_distances_reference
     TD._swept_boxes = TD._swept_boxes_reference
     TD._inside_any = TD._inside_any_numpy
     TD._candidate_frames = TD._candidate_frames_reference
@@ -73,6 +76,7 @@ def reference_helpers():
     def undo() -> None:
         (
             collision.points_in_boxes,
+            antipodal.nn_distances,
             TD._swept_boxes,
             TD._inside_any,
             TD._candidate_frames,

@@ -208,6 +208,32 @@ def test_points_in_boxes_matches_numpy_reference(seed, P):
     assert got.dtype == bool and got.shape == (G,)
 
 
+def _nn_clouds():
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 50, 700, 3000):
+        yield rng.random((n, 2)).astype(np.float32)
+        yield (rng.normal(size=(n, 2)) * [1.0, 1e-3]).astype(np.float32)  # a thin strip
+        side = int(np.sqrt(n)) + 1
+        grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)
+        yield (grid * 0.004 + 0.3).astype(np.float32)  # a regular grid: every distance tied
+        yield np.repeat(rng.random((n // 2 + 1, 2)), 2, axis=0).astype(np.float32)  # duplicates
+    yield np.zeros((4, 2), np.float32)  # one point, four times
+    yield np.array([[0.0, 0.0], [0.0, 1e-7], [5.0, 5.0]])  # far apart and nearly equal
+    a = np.array([[0.1, 0.2], [0.3, 0.5]])
+    yield np.concatenate([a, a + [0.3 * 2.0**-40, 0.0]])  # neighbours one cell edge apart
+
+
+def test_nn_distances_are_the_kd_trees_bit_for_bit():
+    """The grid search gives the k-d tree's nearest-other-point distances exactly: the z-buffer's
+    cell and splat radius, and so every grasp, are those of the tree (ties, duplicates, strips)."""
+    for uv in _nn_clouds():
+        got = antipodal.nn_distances(uv)
+        want = antipodal.nn_distances_reference(uv)
+        assert got.dtype == np.float64 and got.shape == (len(uv),)
+        np.testing.assert_array_equal(got, want)
+    assert antipodal._nn_spacing(np.zeros((1, 2)), 50) == 0.0
+
+
 def test_empty_and_bad_input():
     rng = np.random.default_rng(0)
     assert len(antipodal.detect(np.zeros((0, 3)), np.zeros((0, 3)), rng, CFG)) == 0

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -189,8 +190,79 @@ def _nn_spacing(uv: np.ndarray, q: float) -> float:
     """The q-th percentile nearest-neighbour distance of (K, 2) points (0 for K < 2)."""
     if len(uv) < 2:
         return 0.0
+    return float(np.percentile(nn_distances(uv), q))
+
+
+def nn_distances(uv: np.ndarray) -> np.ndarray:
+    """(K,) float64 distance from each of (K >= 2, 2) points to its nearest other point (0 for
+    a duplicate), by a compiled search of a uniform grid: the values of
+    :func:`nn_distances_reference` (a k-d tree) bit for bit, about 10x faster on a scene's 2000
+    points (``tests/test_antipodal.py``; ``benchmarks/detectors.py``)."""
+    uv = np.ascontiguousarray(uv, dtype=np.float64)  # as cKDTree holds its data
+    out = np.empty(len(uv))
+    _nn_grid_kernel(uv, out)
+    return out
+
+
+def nn_distances_reference(uv: np.ndarray) -> np.ndarray:
+    """The specification of :func:`nn_distances`: scipy's k-d tree, second neighbour."""
     d, _ = cKDTree(uv).query(uv, k=2)
-    return float(np.percentile(d[:, 1], q))
+    return d[:, 1]
+
+
+@numba.njit(cache=True, nogil=True)
+def _nn_grid_kernel(uv, out):  # pragma: no cover (compiled)
+    """Exact nearest-other-point distances of uv (K, 2) float64 into out (K,).
+
+    Points are bucketed into square cells of about one mean spacing; each point scans rings of
+    cells around its own, nearest first, and stops once the ring just scanned lies farther
+    than its best distance (a point in ring r + 1 is at least r cells away).  A distance is
+    sqrt(dx * dx + dy * dy) in float64, as the k-d tree computes it."""
+    k = uv.shape[0]
+    x0, y0 = uv[:, 0].min(), uv[:, 1].min()
+    w = max(uv[:, 0].max() - x0, 1e-12)
+    ht = max(uv[:, 1].max() - y0, 1e-12)
+    h = max(np.sqrt(w * ht / k), max(w, ht) / k)
+    nx, ny = int(w / h) + 1, int(ht / h) + 1
+    cell = np.empty(k, dtype=np.int64)
+    count = np.zeros(nx * ny + 1, dtype=np.int64)
+    for i in range(k):
+        cx = min(int((uv[i, 0] - x0) / h), nx - 1)
+        cy = min(int((uv[i, 1] - y0) / h), ny - 1)
+        cell[i] = cx * ny + cy
+        count[cell[i] + 1] += 1
+    start = np.cumsum(count)  # start[c]: first slot of cell c in order
+    order = np.empty(k, dtype=np.int64)
+    fill = start[:-1].copy()
+    for i in range(k):
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    for i in range(k):
+        cx, cy = cell[i] // ny, cell[i] % ny
+        best = np.inf
+        r = 0
+        while True:
+            for gx in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+                edge = gx == cx - r or gx == cx + r
+                step = 1 if edge else 2 * r
+                gy = cy - r
+                while gy <= cy + r:
+                    if 0 <= gy < ny:
+                        c = gx * ny + gy
+                        for s in range(start[c], start[c + 1]):
+                            j = order[s]
+                            if j != i:
+                                dx = uv[i, 0] - uv[j, 0]
+                                dy = uv[i, 1] - uv[j, 1]
+                                d = np.sqrt(dx * dx + dy * dy)
+                                if d < best:
+                                    best = d
+                    gy += step
+            # every unscanned point is >= r cells away; the margin covers the cells' rounding
+            if best + 1e-9 * h < r * h or (r > nx and r > ny):
+                break
+            r += 1
+        out[i] = best
 
 
 def build_zbuffer(obj: np.ndarray, scene: np.ndarray, margin_m: float = 0.12) -> ZBuffer:

@@ -112,6 +112,9 @@ evaluate:
   detectors: [antipodal, tsdf]
   novel_mesh_dir: null    # a folder of .obj/.stl to evaluate as the novel group (null: catalog's);
                           # DVC tracks this path, not the folder's files: after editing them, `dvc repro -f evaluate`
+  # the relooks this stage runs, initial first (null = every registered one); optimized_aimed and
+  # label_world, two designs the README measured and did not adopt, run in `make results` (or add them)
+  methods: [initial, optimized, random, heuristic, oracle, label, world_mean, label_yaw]
 results:                  # `make results` (not a DVC stage): the evaluation at power
   trials: 400             # paired trials per group: ±4.5 SR-5 points against initial (360 gave ±4.50 once)
   oracle_views: 16

@@ -297,6 +297,22 @@ class TrainConfig(_Section):
     )
 
 
+# The evaluate stage's relooks by default: every registered one but optimized_aimed and
+# label_world, two designs measured at power and not adopted (the README's `make results`
+# headline, columns "aimed" and "label_world"), which `mvp results` still runs.  A method costs
+# its render, detections and grasps in every trial (docs/architecture.md, "Evaluation speed").
+STAGE_METHODS = (
+    "initial",
+    "optimized",
+    "random",
+    "heuristic",
+    "oracle",
+    "label",
+    "world_mean",
+    "label_yaw",
+)
+
+
 class EvaluateConfig(_Section):
     trials: int = Field(80, ge=1, description="trials per group (paper 250)")
     top_n: int = Field(5, ge=1, description="grasps executed per view (SR-5)")
@@ -314,6 +330,12 @@ class EvaluateConfig(_Section):
         description="folder of .obj/.stl meshes evaluated as the novel group (scaled by "
         "objects.mesh_scale); null = the catalog's novel split",
     )
+    methods: tuple[str, ...] | None = Field(
+        STAGE_METHODS,
+        description="the relooks the evaluate stage runs, 'initial' first (names registered in "
+        "pipeline.evaluation.relook; null = every one); `mvp results` runs every one unless "
+        "its --methods narrows them",
+    )
 
     @model_validator(mode="after")
     def _detectors(self) -> EvaluateConfig:
@@ -322,6 +344,20 @@ class EvaluateConfig(_Section):
             raise ValueError(f"evaluate.detectors is empty; list at least one of {names}")
         if len(set(self.detectors)) != len(self.detectors):
             raise ValueError(f"evaluate.detectors={list(self.detectors)} lists a detector twice")
+        return self
+
+    @model_validator(mode="after")
+    def _methods(self) -> EvaluateConfig:
+        m = self.methods
+        if m is None:
+            return self
+        if not m or m[0] != "initial":
+            raise ValueError(
+                f"evaluate.methods={list(m)}: list 'initial' first (the baseline every relook "
+                "is paired with), then the relooks to run, or null for every one"
+            )
+        if len(set(m)) != len(m):
+            raise ValueError(f"evaluate.methods={list(m)} lists a method twice")
         return self
 
 

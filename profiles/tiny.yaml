@@ -46,6 +46,7 @@ evaluate:
   oracle_views: 4
   correlation_views: 10
   declutter_rounds: 1
+  methods: null   # every registered relook, so the tests run them all
 results:
   trials: 3
   oracle_views: 2

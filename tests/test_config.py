@@ -52,6 +52,9 @@ def test_typo_names_the_key(tmp_path):
         ("evaluate: {detectors: [antipodl]}", "evaluate.detectors.0: Input should be 'antipodal'"),
         ("evaluate: {detectors: []}", "evaluate.detectors is empty"),
         ("evaluate: {detectors: [tsdf, tsdf]}", "lists a detector twice"),
+        ("evaluate: {methods: [optimized, initial]}", "evaluate.methods.*list 'initial' first"),
+        ("evaluate: {methods: []}", "evaluate.methods.*list 'initial' first"),
+        ("evaluate: {methods: [initial, random, random]}", "lists a method twice"),
         ("model: {point_encoders: pointnet3}", "model.point_encoders: Input should be"),
     ],
 )

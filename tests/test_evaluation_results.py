@@ -21,10 +21,12 @@ from tests.conftest import box_obj
 from tests.samples_fixture import write_synthetic_samples
 from tests.test_evaluation import (
     LABEL_P_OBJ,
+    LOSE,
     WIN,
     ScriptedExecutor,
     constant_quality,
     full_job,
+    optimum_record,
     scripted,
     setup,  # noqa: F401 (fixture)
     stage_inputs,
@@ -182,6 +184,32 @@ def test_registry_names_the_methods_and_a_new_baseline_is_one_function(setup, mo
     c = ev.draw_scene(job, "similar", 0)[1][0].pos
     assert r.views["straight_up"].cam_pose[2] > c[2]  # above the object, moved into the region
     assert not np.array_equal(r.views["straight_up"].cam_pose, r.views["initial"].cam_pose)
+
+
+def test_evaluate_methods_narrow_the_stage_and_change_no_other_draw(setup):  # noqa: F811
+    """``evaluate.methods`` runs only the relooks it lists, and each keeps the pose and outcomes
+    it has when every method runs (named streams: a method left out moves no other draw)."""
+    p, ck = setup(evaluate__oracle_views=2)
+    assert p.evaluate.methods is None  # the tiny profile runs every method
+    chosen = ("initial", "random", "oracle", "label", "label_world")
+    narrow = p.model_copy(update={"evaluate": p.evaluate.model_copy(update={"methods": chosen})})
+    assert full_job(narrow, ck).methods == chosen
+    dets = {"antipodal": scripted([WIN, LOSE]), "tsdf": scripted([LOSE, WIN])}
+    for group, trial in (("similar", 0), ("novel", 1)):
+        jobs = (full_job(p, ck), full_job(narrow, ck))
+        full, part = (
+            ev.run_trial(j, group, trial, dets, ScriptedExecutor(), constant_quality) for j in jobs
+        )
+        assert tuple(part.views) == chosen and set(chosen) < set(full.views)
+        for m in chosen:
+            np.testing.assert_array_equal(part.views[m].cam_pose, full.views[m].cam_pose)
+            assert part.views[m].outcomes == full.views[m].outcomes
+    # `mvp results` runs every method unless its own --methods narrows them
+    optima = {o.object_id: optimum_record() for o in ev.eval_catalog(narrow)}
+    assert ev.prepare_job(narrow, ck, optima, results_mode=True).methods is None
+    typo = narrow.evaluate.model_copy(update={"methods": ("initial", "optimised")})
+    with pytest.raises(MvpError, match=r"evaluate\.methods .*optimised.* not registered"):
+        full_job(narrow.model_copy(update={"evaluate": typo}), ck)
 
 
 # ---- label and world_mean on a toy world ------------------------------------------------------

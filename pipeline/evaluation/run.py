@@ -79,18 +79,23 @@ def prepare_job(
     # MvpError: missing, foreign or other model config; a check only, so not traced (3 s)
     load_model(checkpoint, params.model, trace=False)
     resolve_detectors(params.evaluate.detectors)
+    source = "methods"
+    if methods is None and not results_mode:  # the stage's own list; `mvp results` runs all
+        methods, source = params.evaluate.methods, "evaluate.methods"
     if methods is not None:
         bad = [m for m in methods if m not in METHODS]
         if bad or not methods or methods[0] != "initial":
+            unknown = f" ({bad} not registered)" if bad else ""
             raise MvpError(
-                f"methods {list(methods)}: list 'initial' first, then relooks from {list(METHODS)}"
+                f"{source} {list(methods)}{unknown}: list 'initial' first, then relooks from "
+                f"{list(METHODS)}"
             )
     cat = eval_catalog(params, repo_root)
     groups = {g: tuple(i for i, o in enumerate(cat) if o.group == g) for g in GROUPS}
     groups = {g: v for g, v in groups.items() if v}
     if not groups:
         raise MvpError("objects: the catalog is empty; check objects.mesh_dir")
-    n_views = len(METHODS) * params.evaluate.trials * len(groups)
+    n_views = len(METHODS if methods is None else methods) * params.evaluate.trials * len(groups)
     extra = max(
         0,
         math.ceil(

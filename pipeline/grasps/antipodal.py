@@ -196,8 +196,10 @@ def _nn_spacing(uv: np.ndarray, q: float) -> float:
 def nn_distances(uv: np.ndarray) -> np.ndarray:
     """(K,) float64 distance from each of (K >= 2, 2) points to its nearest other point (0 for
     a duplicate), by a compiled search of a uniform grid: the values of
-    :func:`nn_distances_reference` (a k-d tree) bit for bit, about 10x faster on a scene's 2000
-    points (``tests/test_antipodal.py``; ``benchmarks/detectors.py``)."""
+    :func:`nn_distances_reference` (a k-d tree) bit for bit, about 6x faster on a view's ~2000
+    in-reach scene points (``tests/test_antipodal.py``; ``benchmarks/detectors.py``).  A cloud
+    with most of its points in one cell of its bounding box (a dense cluster and far outliers)
+    costs the square of that cell's count; a rendered view's clouds are spread in the image."""
     uv = np.ascontiguousarray(uv, dtype=np.float64)  # as cKDTree holds its data
     out = np.empty(len(uv))
     _nn_grid_kernel(uv, out)

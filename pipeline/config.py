@@ -186,7 +186,7 @@ class SamplesConfig(_Section):
         ge=1,
         description="samples per Zarr chunk inside a shard; null = the whole shard, one decode "
         "per shard and array (1 = a chunk per sample: reading the default's training split took "
-        "23 s instead of 0.8 s)",
+        "23.9 s instead of 0.57 s, benchmarks/store_read.py)",
     )
     n_points: int = Field(1024, ge=16)
     mask_size: int = Field(96, ge=16)

@@ -210,6 +210,11 @@ def test_evaluate_methods_narrow_the_stage_and_change_no_other_draw(setup):  # n
     typo = narrow.evaluate.model_copy(update={"methods": ("initial", "optimised")})
     with pytest.raises(MvpError, match=r"evaluate\.methods .*optimised.* not registered"):
         full_job(narrow.model_copy(update={"evaluate": typo}), ck)
+    # `mvp results --methods` reaches prepare_job without the params' validator
+    with pytest.raises(MvpError, match=r"methods .*\['random'\] listed twice"):
+        ev.prepare_job(
+            narrow, ck, optima, results_mode=True, methods=("initial", "random", "label", "random")
+        )
 
 
 # ---- label and world_mean on a toy world ------------------------------------------------------

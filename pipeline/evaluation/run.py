@@ -90,6 +90,9 @@ def prepare_job(
                 f"{source} {list(methods)}{unknown}: list 'initial' first, then relooks from "
                 f"{list(METHODS)}"
             )
+        twice = sorted({m for m in methods if methods.count(m) > 1})
+        if twice:  # evaluate.methods is checked when params load; `mvp results --methods` here
+            raise MvpError(f"{source} {list(methods)}: {twice} listed twice; name each once")
     cat = eval_catalog(params, repo_root)
     groups = {g: tuple(i for i, o in enumerate(cat) if o.group == g) for g in GROUPS}
     groups = {g: v for g, v in groups.items() if v}

@@ -50,11 +50,11 @@ scoring:
   visible_tol_m: 0.004
   com_sigma_m: 0.03       # antipodal: score x exp(-(d/sigma)^2), d = closing line to the estimated centre of mass
 optimum:
-  top_m: 4                # <= 4: each object's best single view (README "Best-view labels", session 14); paper 800 of 1500; 16 = the previous default
+  top_m: 4                # <= 4: each object's best single view (docs/results.md "Best-view labels", session 14); paper 800 of 1500; 16 = the previous default
   eps_scale: 1.5          # DBSCAN eps = eps_scale x median 4-NN distance of the top-M views
   min_samples: 4
 samples:
-  count: 6000             # total samples (paper 17k); 3000 until session 21 (README, "The 6000-sample default")
+  count: 6000             # total samples (paper 17k); 3000 until session 21 (docs/results.md, "The 6000-sample default")
   test_fraction: 0.1
   shard_size: 256
   chunk_size: null        # samples per Zarr chunk in a shard; null = the whole shard (1: a chunk per sample, 42x slower to read: benchmarks/store_read.py)

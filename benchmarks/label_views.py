@@ -17,7 +17,7 @@ target is observed and grasped (antipodal detector, top 5 executed in MuJoCo) fr
 
 It prints SR-5 per view with the paired-bootstrap 95 % interval of the difference to
 ``initial``; the last line is a JSON object.  This is what showed that clustering the top 64 of
-128 views (the paper's ~half) gave labels barely better than the initial view (README, Results).
+128 views (the paper's ~half) gave labels barely better than the initial view (README, Profiles).
 """
 
 from __future__ import annotations

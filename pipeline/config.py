@@ -171,7 +171,7 @@ class OptimumConfig(_Section):
         4,
         ge=2,
         description="best views clustered; <= 4: each object's best single view (the default, "
-        "README 'Best-view labels'; 16 before session 14; paper 800 of 1500)",
+        "docs/results.md, 'Best-view labels'; 16 before session 14; paper 800 of 1500)",
     )
     eps_scale: float = Field(1.5, gt=0)
     min_samples: int = Field(4, ge=1)

@@ -105,8 +105,8 @@ def find_optimum(
     clusters = sorted(set(labels.tolist()) - {-1})
     if not clusters:
         if len(order) <= NEIGHBOURS:
-            # optimum.top_m <= 4 is how a user asks for the best view itself (README, "Best-view
-            # labels"); a few positive views of a poorly seen object end here too
+            # optimum.top_m <= 4 is how a user asks for the best view itself (docs/results.md,
+            # "Best-view labels"); a few positive views of a poorly seen object end here too
             why = (
                 f"only {len(order)} best views (optimum.top_m={cfg.top_m}), too few to set "
                 f"DBSCAN's eps (from the {NEIGHBOURS}th-nearest-neighbour distance)"

@@ -38,7 +38,7 @@ class Run:
     machine: str  # "epyc" | "xeon"
 
 
-#: the committed best-view runs (README, "Grasping at power" and "6000 samples ...")
+#: the committed best-view runs (README, "Grasping at power"; docs/results.md, "6000 samples ...")
 RUNS = (
     Run("3k, seed 0 (sessions 15-20 default)", "metrics/bestview3k_epyc/train.json",
         "metrics/bestview3k_epyc/results.json", 8, "epyc"),

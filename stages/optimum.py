@@ -43,7 +43,7 @@ def optimum(
     if p.optimum.top_m <= NEIGHBOURS:
         typer.echo(
             f"optimum: optimum.top_m={p.optimum.top_m} (<= {NEIGHBOURS}) asks for each object's "
-            "best single view, recorded as status 'fallback' (README, 'Best-view labels')"
+            "best single view, recorded as status 'fallback' (docs/results.md, 'Best-view labels')"
         )
 
 

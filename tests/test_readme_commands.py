@@ -1,6 +1,6 @@
 """Every command line the README shows still parses: a renamed flag, target or param fails here.
 
-Commands come from the README's ``bash`` blocks and from inline code spans that start with a
+Commands come from the README's (and docs/results.md's) ``bash`` blocks and from inline code spans that start with a
 known program.  Each is checked without running the long job it starts: ``make`` targets with
 ``make -n``; ``mvp``, ``dvc``, ``dask``, ``pip`` and ``python <script>`` by asking the program
 for ``--help`` of the same sub-command and requiring every flag the README uses to appear in
@@ -25,6 +25,8 @@ from tests.conftest import REPO
 
 PROGRAMS = ("make", "mvp", "dvc", "dask", "python", ".venv/bin/pip")
 README = (REPO / "README.md").read_text()
+#: the README's full record of results (moved out of it in session 25): its commands are checked too
+RECORD = (REPO / "docs" / "results.md").read_text()
 
 
 def _logical_lines(block: str) -> list[str]:
@@ -129,12 +131,14 @@ def check_command(line: str) -> None:
                     assert key.lstrip("+") in keys, f"`{line}`: params.yaml has no key {key}"
 
 
-COMMANDS = readme_commands()
+README_COMMANDS = readme_commands()
+COMMANDS = list(dict.fromkeys(README_COMMANDS + readme_commands(RECORD)))
 
 
 def test_the_readme_shows_the_quick_start_and_more():
-    assert COMMANDS[:2] == ["make repro", "make test"]
-    assert len(COMMANDS) >= 10
+    assert README_COMMANDS[:2] == ["make repro", "make test"]
+    assert len(README_COMMANDS) >= 10
+    assert len(COMMANDS) > len(README_COMMANDS)  # docs/results.md adds its own
 
 
 @pytest.mark.slow  # ~40 `--help` calls of dvc, dask and the benchmarks: a minute or more

@@ -24,7 +24,7 @@ TEN_K = next(r for r in sample_curve.RUNS if r.train == "metrics/bestview10k/tra
 def test_the_committed_runs_give_the_readme_figures():
     f = sample_curve.load(SIX_K)
     assert f["n_train"] == 5400 and f["test_cm"] == pytest.approx(7.61, abs=0.01)
-    # the README's "6000 samples, two training seeds": − initial +11.8 [+8.4, +15.2] / +4.2
+    # docs/results.md's "6000 samples, two training seeds": − initial +11.8 [+8.4, +15.2] / +4.2
     text = sample_curve.table([(SIX_K, f)])
     assert "+11.8 [+8.4, +15.2]" in text and "+4.2 [+0.6, +7.8]" in text
 

@@ -30,9 +30,10 @@ def optimum(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
 ) -> None:
-    """Largest DBSCAN cluster of the optimum.top_m best views, in the object frame (Eq. 1);
-    optimum.top_m <= 4: each object's best single view.  The figures are drawn on the
-    compute workers."""
+    """Each object's optimum view (Eq. 1): the largest DBSCAN cluster of its best views.
+
+    The cluster of the optimum.top_m best-scored views, in the object frame; optimum.top_m <= 4
+    takes each object's best single view.  The figures are drawn on the compute workers."""
     from pipeline.config import load_params
     from pipeline.optimum import NEIGHBOURS, run_optimum
 

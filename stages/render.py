@@ -20,8 +20,9 @@ def render(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
 ) -> None:
-    """Render depth + segmentation of render.n_views admissible views per object (paper §III-A-1),
-    at each of render.yaws_deg (the object turned about world z; default the canonical pose)."""
+    """Render depth + segmentation of render.n_views admissible views per object (§III-A-1).
+
+    At each of render.yaws_deg (the object turned about world z; default the canonical pose)."""
     from pipeline.config import load_params
     from pipeline.render import render_all
 

@@ -44,7 +44,7 @@ def results(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
 ) -> None:
-    """Run ``results.trials`` paired trials per group; write metrics, report and figures."""
+    """Run results.trials paired trials per group; write metrics, report and figures."""
     from pipeline.config import ResultsConfig, load_params
     from pipeline.evaluation import results_params, world_mean_offset, write_outputs
     from pipeline.evaluation.run import evaluate_results

@@ -49,6 +49,8 @@ RUNS = (
         "metrics/bestview6k/results_s1.json", 8, "epyc"),
     Run("6k, 5 epochs (default since session 21)", "metrics/train.json", "metrics/results.json",
         5, "epyc"),
+    Run("11k, 5 epochs (session 25)", "metrics/default11k/train.json",
+        "metrics/default11k/results.json", 5, "epyc"),
     Run("3k (Xeon)", "metrics/bestview3k/train.json", "metrics/bestview3k/results.json", 8, "xeon"),
     Run("10k (Xeon)", "metrics/bestview10k/train.json", "metrics/bestview10k/results.json", 8,
         "xeon"),

@@ -10,6 +10,7 @@ paper's shapes in its outputs.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import time
 
@@ -77,5 +78,6 @@ def test_make_paper_recipe_runs_every_stage_at_the_papers_shapes(tmp_path):
     assert group.attrs["intrinsics"]["width"] == 1280
     ckpt = torch.load(root / "models" / "mvpnet.pt", map_location="cpu", weights_only=False)
     assert ckpt["model_config"]["width"] == 256 and ckpt["model_config"]["layers"] == 4
-    evaluated = yaml.safe_load((root / "metrics" / "evaluate.json").read_text())
-    assert {"similar", "novel"} & set(evaluated["antipodal"])
+    evaluated = json.loads((root / "metrics" / "evaluate.json").read_text())
+    groups = evaluated["antipodal"]
+    assert groups and all(0.0 <= groups[g]["optimized"]["sr5"] <= 100.0 for g in groups)

@@ -1,11 +1,11 @@
 """Every command line the README shows still parses: a renamed flag, target or param fails here.
 
-Commands come from the README's (and docs/results.md's) ``bash`` blocks and from inline code spans that start with a
-known program.  Each is checked without running the long job it starts: ``make`` targets with
-``make -n``; ``mvp``, ``dvc``, ``dask``, ``pip`` and ``python <script>`` by asking the program
-for ``--help`` of the same sub-command and requiring every flag the README uses to appear in
-it; ``-S``/``--set-param`` overrides must name a key of params.yaml (``++`` may add one); pip
-extras must exist in pyproject.toml.
+Commands come from the ``bash`` blocks of the README and docs/results.md and from their inline
+code spans that start with a known program.  Each is checked without running the long job it
+starts: ``make`` targets with ``make -n``; ``mvp``, ``dvc``, ``dask``, ``pip`` and ``python
+<script>`` by asking the program for ``--help`` of the same sub-command and requiring every flag
+the README uses to appear in it; ``-S``/``--set-param`` overrides must name a key of
+params.yaml (``++`` may add one); pip extras must exist in pyproject.toml.
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ paper's shapes in its outputs.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import time
 
@@ -20,7 +21,7 @@ import yaml
 import zarr
 
 from tests.conftest import REPO
-from tests.test_pipeline_dvc import EVALUATE_OVERRIDES, MESHES, copy_repo, sh
+from tests.test_pipeline_dvc import EVALUATE_OVERRIDES, commit_copy, copy_repo_with_meshes, sh
 
 pytestmark = pytest.mark.slow
 
@@ -35,9 +36,19 @@ SIZES = {
 
 
 def _paper_recipe() -> str:
-    """The command line `make paper` runs (its last recipe line; earlier ones are the set-up)."""
+    """The command line `make paper` runs (its last recipe line; earlier ones are the set-up).
+
+    Under `make test` this is a sub-make: without the parent's MAKEFLAGS / MAKELEVEL and with
+    ``--no-print-directory`` it prints no "make[1]: Leaving directory" line after the recipe.
+    """
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS")}
     out = subprocess.run(
-        ["make", "-n", "-B", "paper"], cwd=REPO, capture_output=True, text=True, check=True
+        ["make", "--no-print-directory", "-n", "-B", "paper"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout.strip()
     line = out.splitlines()[-1]
     assert "profiles/paper.yaml" in line and "dvc exp run" in line, line
@@ -47,11 +58,7 @@ def _paper_recipe() -> str:
 def test_make_paper_recipe_runs_every_stage_at_the_papers_shapes(tmp_path):
     root = tmp_path / "repo"
     root.mkdir()
-    copy_repo(root)
-    meshes = root / "tests" / "meshes"
-    meshes.mkdir(parents=True, exist_ok=True)
-    for name, text in MESHES.items():
-        (meshes / name).write_text(text)
+    copy_repo_with_meshes(root)
     profile = yaml.safe_load((REPO / "profiles" / "paper.yaml").read_text())
     for (sec, key), value in SIZES.items():
         assert key in profile[sec], f"profiles/paper.yaml no longer sets {sec}.{key}"
@@ -61,9 +68,7 @@ def test_make_paper_recipe_runs_every_stage_at_the_papers_shapes(tmp_path):
     raw["objects"].update(mesh_dir="tests/meshes", mesh_scale=0.01)
     raw["evaluate"].update({k: v for k, v in EVALUATE_OVERRIDES.items() if k != "trials"})
     (root / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
-    sh(root, "git", "init", "-q", "-b", "main")
-    sh(root, "git", "add", "-A")
-    sh(root, "git", "commit", "-q", "-m", "paper-shaped copy")
+    commit_copy(root, "paper-shaped copy")
 
     t0 = time.perf_counter()
     sh(root, "bash", "-c", _paper_recipe(), timeout=900)

@@ -175,6 +175,22 @@ def copy_repo(dst: Path) -> None:
         shutil.copy2(src, dst / rel)
 
 
+def copy_repo_with_meshes(dst: Path) -> None:
+    """``copy_repo``, plus the tiny test meshes under ``tests/meshes`` (``objects.mesh_dir``)."""
+    copy_repo(dst)
+    meshes = dst / "tests" / "meshes"
+    meshes.mkdir(parents=True, exist_ok=True)
+    for name, text in MESHES.items():
+        (meshes / name).write_text(text)
+
+
+def commit_copy(root: Path, message: str) -> None:
+    """Make the copy a git repository of its own with everything committed, as DVC wants it."""
+    sh(root, "git", "init", "-q", "-b", "main")
+    sh(root, "git", "add", "-A")
+    sh(root, "git", "commit", "-q", "-m", message)
+
+
 # --- fixtures --------------------------------------------------------------------------------
 
 
@@ -182,18 +198,12 @@ def copy_repo(dst: Path) -> None:
 def pipeline(tmp_path_factory) -> Pipeline:
     root = tmp_path_factory.mktemp("pipeline") / "repo"
     root.mkdir()
-    copy_repo(root)
-    meshes = root / "tests" / "meshes"
-    meshes.mkdir(parents=True, exist_ok=True)
-    for name, text in MESHES.items():
-        (meshes / name).write_text(text)
+    copy_repo_with_meshes(root)
     raw = yaml.safe_load(TINY_PROFILE.read_text())
     raw["objects"]["mesh_dir"] = "tests/meshes"
     raw["evaluate"].update(EVALUATE_OVERRIDES)
     (root / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
-    sh(root, "git", "init", "-q", "-b", "main")
-    sh(root, "git", "add", "-A")
-    sh(root, "git", "commit", "-q", "-m", "tiny profile copy")
+    commit_copy(root, "tiny profile copy")
     p = Pipeline(root)
     t0 = time.perf_counter()
     ran, _ = p.repro()

@@ -6,6 +6,7 @@ stages:
     cmd: mvp render --out data/views --params params.yaml
     deps:
       - stages/render.py
+      - stages/__init__.py
       - stages/_common.py
       - pipeline/clouds.py
       - pipeline/config.py
@@ -13,6 +14,7 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/isa.py
       - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
@@ -40,6 +42,7 @@ stages:
     deps:
       - data/views
       - stages/score.py
+      - stages/__init__.py
       - stages/_common.py
       - pipeline/config.py
       - pipeline/dataset/schema.py
@@ -51,6 +54,7 @@ stages:
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
       - pipeline/io.py
+      - pipeline/isa.py
       - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
@@ -77,6 +81,7 @@ stages:
       - data/views
       - data/scores
       - stages/optimum.py
+      - stages/__init__.py
       - stages/_common.py
       - pipeline/config.py
       - pipeline/dataset/schema.py
@@ -88,6 +93,7 @@ stages:
       - pipeline/grasps/gripper.py
       - pipeline/grasps/types.py
       - pipeline/io.py
+      - pipeline/isa.py
       - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
@@ -111,6 +117,7 @@ stages:
     deps:
       - data/optima.json
       - stages/samples.py
+      - stages/__init__.py
       - stages/_common.py
       - pipeline/clouds.py
       - pipeline/config.py
@@ -120,6 +127,7 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/isa.py
       - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py
@@ -150,6 +158,7 @@ stages:
     deps:
       - data/samples.zarr
       - stages/train.py
+      - stages/__init__.py
       - stages/_common.py
       - pipeline/config.py
       - pipeline/dataset/loader.py
@@ -159,6 +168,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/inference.py
       - pipeline/io.py
+      - pipeline/isa.py
       - pipeline/model/loss.py
       - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
@@ -190,6 +200,7 @@ stages:
       - data/optima.json
       - data/samples.zarr
       - stages/evaluate.py
+      - stages/__init__.py
       - stages/_common.py
       - pipeline/clouds.py
       - pipeline/config.py
@@ -202,6 +213,7 @@ stages:
       - pipeline/grasps
       - pipeline/inference.py
       - pipeline/io.py
+      - pipeline/isa.py
       - pipeline/metrics.py
       - pipeline/model/frames.py
       - pipeline/model/mvpnet.py

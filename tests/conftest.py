@@ -8,11 +8,15 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-import numpy as np
-import pytest
-import yaml
+from pipeline.isa import pin_isa  # noqa: E402
 
-from pipeline import bench
+pin_isa()  # before numpy, torch and mujoco load, as in every `mvp` command (pipeline/isa.py)
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import yaml  # noqa: E402
+
+from pipeline import bench  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TINY_PROFILE = REPO / "profiles" / "tiny.yaml"

@@ -1,11 +1,11 @@
 """One instruction-set level for every numerical library, so artifacts match across x86 CPUs.
 
 numpy, OpenBLAS, Mesa's llvmpipe, torch (ATen), oneDNN and MKL each pick kernels for the CPU
-they run on. On a CPU with AVX-512 they take paths whose float results differ in the last bits
-from the AVX2 ones: numpy's AVX-512 exp, log1p, arccos and power give other bits, and OpenBLAS's
-SkylakeX kernels sum in another order. The render stage's views then differ from an AVX2
-machine's by 4 bytes of compressed chunks, and every later artifact follows (docs/results.md,
-"End to end: the record", sessions 11 and 26). A DVC remote filled on one machine was then not
+they run on. On a CPU with AVX-512 some of those paths give other float bits than the AVX2
+ones: numpy's AVX-512 exp, log1p, arccos and power do, and the render stage's views match an
+AVX2 machine's only with OpenBLAS held to its Haswell kernels. Without the caps the views differ
+by 4 bytes of compressed chunks, and every later artifact follows (docs/results.md, "End to
+end: the record", sessions 11 and 26). A DVC remote filled on one machine was then not
 reproduced hash for hash on another.
 
 :func:`pin_isa` caps each library at AVX2 + FMA (x86-64-v3), the level of the machines this
@@ -13,7 +13,7 @@ project's committed artifacts come from. It only does so on a CPU that has AVX2 
 more (AVX-512): there the caps change which kernels run, never whether they can. On an AVX2
 CPU it changes nothing; on other CPUs (older x86, ARM) it sets nothing, since their artifacts
 cannot match anyway. Each variable is set only where the user has not set it, and
-``MVP_NATIVE_ISA=1`` turns the whole cap off (faster on AVX-512, other hashes). The variables
+``MVP_NATIVE_ISA=1`` turns the whole cap off (the native kernels, other hashes). The variables
 are read when each library loads, so this runs before anything imports numpy: first thing in
 ``stages/__init__.py`` (every ``mvp`` command) and in ``tests/conftest.py``. Worker processes
 inherit it. docs/architecture.md, "One instruction set", has the measurements.

@@ -126,6 +126,11 @@ stages:
       - pipeline/dataset/schema.py
       - pipeline/errors.py
       - pipeline/geometry.py
+      - pipeline/grasps/antipodal.py
+      - pipeline/grasps/collision.py
+      - pipeline/grasps/contact_graspnet.py
+      - pipeline/grasps/gripper.py
+      - pipeline/grasps/types.py
       - pipeline/io.py
       - pipeline/isa.py
       - pipeline/model/frames.py
@@ -135,6 +140,7 @@ stages:
       - pipeline/model/registry.py
       - pipeline/model/resnet.py
       - pipeline/parallel.py
+      - pipeline/quality
       - pipeline/render.py
       - pipeline/rng.py
       - pipeline/sim
@@ -146,7 +152,9 @@ stages:
       - scene
       - camera
       - views
+      - render
       - samples
+      - scoring  # samples.label: scene scores its candidate views
     outs:
       - data/samples.zarr
     metrics:

@@ -74,6 +74,8 @@ samples:
   distractors: 0
   max_draws: 20
   label: eq1              # eq1: canonical optimum + Eq. 1 (paper) | yaw: the optimum of the nearest render.yaws_deg bin | world: the canonical optimum kept fixed in the world
+                          # | scene: the best of scene_views views scored in the sample's own scene (docs/scene_labels.md)
+  scene_views: 16         # candidate views per sample for label: scene (the oracle's count in make results)
 model:
   modalities: points_mask           # points_mask | points | mask
   point_encoders: pointnext_pointnet2   # | pointnext | pointnet2 | pointnet2_mlp | pointnext_mlp

@@ -205,13 +205,21 @@ class SamplesConfig(_Section):
     colour_jitter: float = Field(0.25, ge=0, le=1, description="object/table/wall RGB offset, max")
     distractors: int = Field(0, ge=0, le=4)
     max_draws: int = Field(20, ge=1, description="redraws per sample before it is an error")
-    label: Literal["eq1", "yaw", "world"] = Field(
+    label: Literal["eq1", "yaw", "world", "scene"] = Field(
         "eq1",
         description="the label's optimum: eq1 = the canonical-yaw optimum carried to the sample's "
         "pose by Eq. 1 (paper); yaw = the optimum of the render.yaws_deg bin nearest the "
         "sample's yaw, carried by Eq. 1 for the rest; world = the canonical optimum's offset "
         "from the object kept fixed in the world, not turned with the object's yaw "
-        "(docs/yaw_labels.md)",
+        "(docs/yaw_labels.md); scene = the best of samples.scene_views admissible views "
+        "rendered in the sample's own scene and scored by scoring.quality, as the evaluation's "
+        "oracle chooses (docs/scene_labels.md)",
+    )
+    scene_views: int = Field(
+        16,
+        ge=1,
+        description="candidate views rendered and scored per sample for samples.label: scene "
+        "(results.oracle_views is 16)",
     )
 
     @model_validator(mode="after")

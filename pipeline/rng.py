@@ -33,6 +33,7 @@ class Stream(StrEnum):
     SCORE = "score"  # the quality function's draws for one view: view_rng(object_id, k)
     SAMPLES = "samples"  # one training sample's scene, camera and noise: (index, attempt)
     SAMPLES_APPEARANCE = "samples-appearance"  # its lights and colours: (index, attempt)
+    SAMPLES_SCENE = "samples-scene"  # samples.label: scene's candidate views: (index, attempt[, k])
     SPLIT = "split"  # the train/val shard permutation (an item of SAMPLES)
     EVALUATE = "evaluate"  # one evaluation trial / declutter round / bootstrap
 

@@ -36,6 +36,7 @@ from pipeline.geometry import (
     best_position,
     delta_pose,
     quat_mul,
+    quat_to_matrix,
     target_orientation,
     yaw_quat,
 )
@@ -115,6 +116,14 @@ class Pool:
             cls._cache.clear()
             cls._cache[key] = Pool(params, object_ids)
         return cls._cache[key]
+
+    def quality(self, params: Params):
+        """``scoring.quality``'s function, resolved once per pool (``samples.label: scene``)."""
+        if not hasattr(self, "_quality"):
+            from pipeline.quality import get_quality
+
+            self._quality = get_quality(params.scoring.quality)
+        return self._quality
 
     def appearance(self, cfg, rng: np.random.Generator) -> None:
         """Randomise lights (diffuse intensity, direction) and every geom's colour.
@@ -235,10 +244,15 @@ def label_optimum(
     optimum re-expressed in the frame of ``pose`` so that Eq. 1 puts it at the same world offset
     from the object as at ``rest``: ``R(pose)ᵀ R(rest) p`` (docs/yaw_labels.md).
     The one chooser of the samples stage and the evaluation's ``label`` methods."""
-    from pipeline.geometry import quat_to_matrix, relative_yaw
+    from pipeline.geometry import relative_yaw
 
     if label == "eq1":  # pose and rest are not needed
         return optimum_at_yaw(rec, None)
+    if label == "scene":
+        raise MvpError(
+            "samples.label: scene is chosen in each sample's scene (scene_optimum), not read from "
+            "optima.json"
+        )
     if pose is None or rest is None:
         raise MvpError(
             f"samples.label: {label} needs the object's pose and its canonical rest pose"
@@ -250,6 +264,49 @@ def label_optimum(
         R, R_rest = quat_to_matrix(pose[3:]), quat_to_matrix(rest[3:])
         return R.T @ (R_rest @ p)
     return optimum_at_yaw(rec, relative_yaw(pose[3:], rest[3:]))
+
+
+def scene_optimum(
+    params: Params,
+    pool: Pool,
+    body: int,
+    obj,
+    scale: float,
+    pose: np.ndarray,
+    layout,
+    quality_fn,
+    index: int,
+    attempt: int,
+) -> np.ndarray | None:
+    """(3,) ``samples.label: scene``'s t_best (world): the best of ``samples.scene_views``
+    admissible views of the sample's own scene (the object at ``pose``, its distractors, the
+    compartment's walls), each rendered, split as the render stage splits a view and scored by
+    ``scoring.quality``: the evaluation's oracle, aimed at the true centre
+    (docs/scene_labels.md).  The first best on ties; None when no view scores above 0."""
+    from pipeline.quality import mean_quality, scene_view
+    from pipeline.render import split_observation
+    from pipeline.sim.camera import Intrinsics
+    from pipeline.views import camera_poses, sample_positions
+
+    K = Intrinsics.from_config(params.camera)
+    centre = np.asarray(pose[:3], dtype=np.float64)
+    rng = item_rng(params.seed, Stream.SAMPLES_SCENE, index, attempt)
+    cams = camera_poses(
+        sample_positions(params.samples.scene_views, centre, params.views, layout, rng), centre
+    )
+    best, best_q = None, 0.0
+    for k, cam in enumerate(cams):
+        obs = pool.renderer.render(cam)
+        centre_cam = quat_to_matrix(cam[3:]).T @ (centre - cam[:3])
+        obj_pts, scene_pts, _ = split_observation(
+            obs, K, pool.geoms[body], centre_cam, params.render, params.camera.far_m
+        )
+        view = scene_view(obj, scale, pose, K.as_dict(), layout.table_z, obj_pts, scene_pts, cam, k)
+        q_rng = item_rng(params.seed, Stream.SAMPLES_SCENE, index, attempt, k)
+        q = mean_quality(quality_fn, view, q_rng, params.scoring)
+        if q > best_q:
+            best, best_q = cam[:3].copy(), q
+    return best
 
 
 def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) -> Draw:
@@ -270,11 +327,12 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         s_i = int(rng.integers(len(pool.levels)))
         obj = pool.objects[j]
         pose = object_pose(params, pool.rest[j], float(pool.levels[s_i]), obj, rng)
-        p_obj = label_optimum(optima[obj.object_id], pose, pool.rest[j], cfg.label)
-        t_best = best_position(pose[:3], pose[3:], p_obj)  # Eq. 1
-        if not admissible(t_best[None], pose[:3], params.views, lay)[0]:
-            rejected["optimum_inadmissible"] += 1
-            continue
+        if cfg.label != "scene":  # scene: chosen below, once the scene is rendered
+            p_obj = label_optimum(optima[obj.object_id], pose, pool.rest[j], cfg.label)
+            t_best = best_position(pose[:3], pose[3:], p_obj)  # Eq. 1
+            if not admissible(t_best[None], pose[:3], params.views, lay)[0]:
+                rejected["optimum_inadmissible"] += 1
+                continue
         bodies = {pool.body_of[(j, s_i)]: pose}
         others = [k for k in range(n_obj) if k != j]
         for k, dpose in draw_distractors(
@@ -301,13 +359,30 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         m_small, p_small = preprocess_observation(
             mask, pts, cfg.n_points, cfg.mask_size, rng, cfg.dropout_max
         )
+        rgb = resize_rgb(obs.rgb, cfg.mask_size) if cfg.rgb else None
+        if cfg.label == "scene":  # after the initial frame is used: this renders over it
+            t_best = scene_optimum(
+                params,
+                pool,
+                pool.body_of[(j, s_i)],
+                obj,
+                float(pool.levels[s_i]),
+                pose,
+                lay,
+                pool.quality(params),
+                index,
+                attempt,
+            )
+            if t_best is None:
+                rejected["scene_unscored"] += 1
+                continue
+            p_obj = quat_to_matrix(pose[3:]).T @ (t_best - pose[:3])  # Eq. 1 inverted
         q_target = target_orientation(t_best, pose[:3])
         dt, dq = delta_pose(cam[:3], cam[3:], t_best, q_target)  # Eq. 2
         arrays = (p_small, dt, dq, cam, pose, p_obj)
         if not all(np.all(np.isfinite(a)) for a in arrays):
             rejected["non_finite"] += 1
             continue
-        rgb = resize_rgb(obs.rgb, cfg.mask_size) if cfg.rgb else None
         return Draw(m_small, p_small, dt, dq, cam, pose, p_obj, j, rejected, rgb)
     raise MvpError(
         f"samples: sample {index} was rejected {cfg.max_draws} times ({dict(rejected)}); "

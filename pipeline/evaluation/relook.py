@@ -190,30 +190,19 @@ def predict_relook(
 
 # ---- the oracle's scoring loop (one home) -------------------------------------------------------
 def quality_view(view: View, world, obj, scale: float, obj_pose: np.ndarray, k: int):
-    """The view as the quality functions see a rendered view (``pipeline.quality``); the mesh is
-    named relative to its own folder, so meshes of any folder (``evaluate.novel_mesh_dir``) work."""
-    from pipeline.quality import StoredView
+    """The view as the quality functions see a rendered view (``pipeline.quality``)."""
+    from pipeline.quality import scene_view
 
-    K = world.K
-    attrs = {
-        "object_id": obj.object_id,
-        "group": obj.group,
-        "mesh": obj.mesh_path.name,
-        "scale": obj.scale * scale,
-        "obj_pose": [float(v) for v in obj_pose],
-        "intrinsics": K.as_dict(),
-        "table_z": float(world.layout.table_z),
-        "extent": [float(v) for v in obj.extent * scale],
-        "mass_kg": obj.mass_kg,
-    }
-    return StoredView(
-        object_id=obj.object_id,
-        view=k,
-        obj_points=view.obj_points,
-        scene_points=view.scene_points,
-        cam_pose=view.cam_pose,
-        attrs=attrs,
-        mesh_root=obj.mesh_path.parent,
+    return scene_view(
+        obj,
+        scale,
+        obj_pose,
+        world.K.as_dict(),
+        world.layout.table_z,
+        view.obj_points,
+        view.scene_points,
+        view.cam_pose,
+        k,
     )
 
 
@@ -230,16 +219,17 @@ def score_view(
 ) -> float:
     """Mean quality (``scoring.quality``) of one rendered view; 0 when the target is unseen.
     Adds its time to ``world.timers['quality_s']``."""
-    from pipeline.quality import check_scores
+    from pipeline.quality import mean_quality
 
     if len(view.obj_points) == 0:
         return 0.0
     t = time.perf_counter()
-    qv = quality_view(view, world, obj, scale, obj_pose, k)
-    s = check_scores(quality_fn(qv, rng, params.scoring), qv, params.scoring)
+    q = mean_quality(
+        quality_fn, quality_view(view, world, obj, scale, obj_pose, k), rng, params.scoring
+    )
     world.timers["quality_s"] += time.perf_counter() - t
     world.timers["quality_views"] += 1
-    return float(np.mean(s))
+    return q
 
 
 def oracle_search(

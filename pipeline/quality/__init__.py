@@ -80,6 +80,43 @@ class StoredView:
         return float(fx), float(fy), float(cx), float(cy), int(w), int(h)
 
 
+def scene_view(
+    obj,
+    scale: float,
+    obj_pose: np.ndarray,
+    intrinsics: Mapping[str, Any],
+    table_z: float,
+    obj_points: np.ndarray,
+    scene_points: np.ndarray,
+    cam_pose: np.ndarray,
+    k: int = 0,
+) -> StoredView:
+    """A view rendered in a scene (an evaluation trial's, or a training sample's for
+    ``samples.label: scene``) as quality functions see a stored one.  ``obj`` is the catalog
+    object (``pipeline.sim.catalog``) shown at ``scale`` times its own; its mesh is named relative
+    to its own folder, so meshes of any folder (``evaluate.novel_mesh_dir``) work."""
+    attrs = {
+        "object_id": obj.object_id,
+        "group": obj.group,
+        "mesh": obj.mesh_path.name,
+        "scale": obj.scale * scale,
+        "obj_pose": [float(v) for v in obj_pose],
+        "intrinsics": dict(intrinsics),
+        "table_z": float(table_z),
+        "extent": [float(v) for v in obj.extent * scale],
+        "mass_kg": obj.mass_kg,
+    }
+    return StoredView(
+        object_id=obj.object_id,
+        view=k,
+        obj_points=obj_points,
+        scene_points=scene_points,
+        cam_pose=cam_pose,
+        attrs=attrs,
+        mesh_root=obj.mesh_path.parent,
+    )
+
+
 # The name quality functions imported before it said what it holds: kept for user functions
 # registered by dotted path that import it (the package itself uses StoredView).
 ViewObservation = StoredView
@@ -136,6 +173,14 @@ def get_quality(name: str) -> QualityFn:
         f"scoring.quality={name!r} is not registered; use one of {sorted(QUALITY)} or a "
         "dotted path 'package.module:function'"
     )
+
+
+def mean_quality(fn: QualityFn, view: StoredView, rng: np.random.Generator, cfg: ScoringConfig):
+    """A view's quality: the mean over ``cfg.repeats`` of ``fn``'s checked scores; 0 for a view
+    in which the object is unseen (no points), without calling ``fn``."""
+    if len(view.obj_points) == 0:
+        return 0.0
+    return float(np.mean(check_scores(fn(view, rng, cfg), view, cfg)))
 
 
 def check_scores(scores: Any, view: StoredView, cfg: ScoringConfig) -> np.ndarray:

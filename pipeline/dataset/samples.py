@@ -7,8 +7,11 @@ whose optimum is usable, its pose in the compartment (position jitter, yaw withi
 touch only the optional RGB, stored with ``samples.rgb``, and come from their own generator), and an initial admissible camera facing the object with small random
 orientation offsets.  The rendered target mask and masked cloud are preprocessed exactly as at
 inference (:func:`pipeline.dataset.preprocess.preprocess_observation`), and the label is paper Eq. 2 with
-t_best from Eq. 1.  A draw is rejected (and counted) when t_best leaves the admissible region,
-the target is out of view or its mask is empty; then the next attempt is drawn.
+t_best from Eq. 1 (``samples.label``: eq1, yaw, world), or with ``samples.label: scene`` the best
+of ``samples.scene_views`` views scored in the sample's own scene (:func:`scene_optimum`,
+docs/scene_labels.md).  A draw is rejected (and counted) when t_best leaves the admissible region,
+the target is out of view or its mask is empty (or, for scene, no candidate scores above 0); then
+the next attempt is drawn.
 
 All randomised objects live in one compiled "pool" scene per worker (every similar object at
 every scale level, parked out of sight); a sample moves its objects into place through their

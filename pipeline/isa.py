@@ -12,7 +12,8 @@ reproduced hash for hash on another.
 project's committed artifacts come from. It only does so on a CPU that has AVX2 and FMA and
 more (AVX-512): there the caps change which kernels run, never whether they can. On an AVX2
 CPU it changes nothing; on other CPUs (older x86, ARM) it sets nothing, since their artifacts
-cannot match anyway. Each variable is set only where the user has not set it, and
+cannot match anyway. Each variable is set only where the user has not set it (numpy's cap
+also not where the user has set ``NPY_ENABLE_CPU_FEATURES``: numpy refuses both), and
 ``MVP_NATIVE_ISA=1`` turns the whole cap off (the native kernels, other hashes). The variables
 are read when each library loads, so this runs before anything imports numpy: first thing in
 ``stages/__init__.py`` (every ``mvp`` command) and in ``tests/conftest.py``. Worker processes
@@ -61,6 +62,8 @@ def pin_isa(env: dict[str, str] | None = None, flags: set[str] | None = None) ->
         return {}
     if not needs_cap(cpu_flags() if flags is None else flags):
         return {}
-    set_now = {k: v for k, v in ISA_ENV.items() if k not in env}
+    # numpy refuses to load with both of its variables set: a user's own enable list wins
+    mine = set(env) | ({"NPY_DISABLE_CPU_FEATURES"} if "NPY_ENABLE_CPU_FEATURES" in env else set())
+    set_now = {k: v for k, v in ISA_ENV.items() if k not in mine}
     env.update(set_now)
     return set_now

@@ -40,6 +40,22 @@ def test_pin_sets_each_cap_once_and_keeps_the_users_own():
     assert pin_isa(env, flags=AVX512) == {}  # idempotent
 
 
+def test_a_users_numpy_enable_list_keeps_numpy_loadable():
+    """numpy refuses to load with NPY_ENABLE_CPU_FEATURES and NPY_DISABLE_CPU_FEATURES both set:
+    a user's enable list means no disable list is added (the other caps still are)."""
+    env = {"NPY_ENABLE_CPU_FEATURES": "X86_V2"}  # numpy 2.4's baseline: valid on any x86-64
+    set_now = pin_isa(env, flags=AVX512)
+    assert "NPY_DISABLE_CPU_FEATURES" not in env
+    assert set(set_now) == set(ISA_ENV) - {"NPY_DISABLE_CPU_FEATURES"}
+    probe = subprocess.run(
+        [sys.executable, "-c", "import numpy"],
+        env={**{k: v for k, v in os.environ.items() if k != "NPY_DISABLE_CPU_FEATURES"}, **env},
+        capture_output=True,
+        text=True,
+    )
+    assert probe.returncode == 0, probe.stderr[-500:]
+
+
 def test_native_isa_opt_out_and_other_cpus_set_nothing():
     assert pin_isa({"MVP_NATIVE_ISA": "1"}, flags=AVX512) == {}
     env: dict[str, str] = {}

@@ -34,18 +34,15 @@ def main(argv: list[str] | None = None) -> dict:
 
     from pipeline.config import load_params
     from pipeline.dataset.samples import Pool, split_indices
-    from pipeline.geometry import quat_to_matrix
-    from pipeline.quality import get_quality, mean_quality, scene_view
-    from pipeline.render import split_observation
+    from pipeline.quality import get_quality, mean_quality
     from pipeline.rng import Stream, item_rng
-    from pipeline.sim.camera import Intrinsics
     from pipeline.sim.layout import Layout
     from pipeline.views import camera_poses, sample_positions
 
     params = load_params(args.params)
     root = zarr.open_group(args.store, mode="r")
     pool = Pool(params, list(root.attrs["object_ids"]))
-    lay, K = Layout.from_config(params.scene), Intrinsics.from_config(params.camera)
+    lay = Layout.from_config(params.scene)
     quality = get_quality(params.scoring.quality)
     g = root["train"]
     index_of = split_indices(params)["train"]
@@ -63,15 +60,9 @@ def main(argv: list[str] | None = None) -> dict:
         cams = camera_poses(sample_positions(args.views, centre, params.views, lay, rng), centre)
         scores = np.zeros((2, len(cams)))
         for v, cam in enumerate(cams):
-            obs = pool.renderer.render(cam)
-            centre_cam = quat_to_matrix(cam[3:]).T @ (centre - cam[:3])
-            obj, scene, _ = split_observation(
-                obs, K, pool.geoms[body], centre_cam, params.render, params.camera.far_m
+            view = pool.candidate_view(
+                params, body, pool.objects[j], pool.levels[s_i], pose, cam, v
             )
-            view = scene_view(
-                pool.objects[j], float(pool.levels[s_i]), pose, K.as_dict(), lay.table_z,
-                obj, scene, cam, v,
-            )  # fmt: skip
             for r in range(2):
                 q_rng = item_rng(params.seed, "scene-label-noise", k, v, r)
                 scores[r, v] = mean_quality(quality, view, q_rng, params.scoring)

@@ -128,6 +128,34 @@ class Pool:
             self._quality = get_quality(params.scoring.quality)
         return self._quality
 
+    def candidate_view(
+        self,
+        params: Params,
+        body: int,
+        obj,
+        scale: float,
+        pose: np.ndarray,
+        cam: np.ndarray,
+        k: int,
+    ):
+        """The pool scene as placed, rendered from ``cam`` (7,) and split as the render stage splits
+        a view, as quality functions see it (``pipeline.quality.scene_view``): the one renderer of
+        ``samples.label: scene``'s candidates and ``scripts/scene_label_noise.py``'s."""
+        from pipeline.quality import scene_view
+        from pipeline.render import split_observation
+        from pipeline.sim.camera import Intrinsics
+        from pipeline.sim.layout import Layout
+
+        K = Intrinsics.from_config(params.camera)
+        centre = np.asarray(pose[:3], dtype=np.float64)
+        obs = self.renderer.render(cam)
+        centre_cam = quat_to_matrix(cam[3:]).T @ (centre - cam[:3])
+        obj_pts, scene_pts, _ = split_observation(
+            obs, K, self.geoms[body], centre_cam, params.render, params.camera.far_m
+        )
+        table_z = Layout.from_config(params.scene).table_z
+        return scene_view(obj, scale, pose, K.as_dict(), table_z, obj_pts, scene_pts, cam, k)
+
     def appearance(self, cfg, rng: np.random.Generator) -> None:
         """Randomise lights (diffuse intensity, direction) and every geom's colour.
 
@@ -286,12 +314,9 @@ def scene_optimum(
     compartment's walls), each rendered, split as the render stage splits a view and scored by
     ``scoring.quality``: the evaluation's oracle, aimed at the true centre
     (docs/scene_labels.md).  The first best on ties; None when no view scores above 0."""
-    from pipeline.quality import mean_quality, scene_view
-    from pipeline.render import split_observation
-    from pipeline.sim.camera import Intrinsics
+    from pipeline.quality import mean_quality
     from pipeline.views import camera_poses, sample_positions
 
-    K = Intrinsics.from_config(params.camera)
     centre = np.asarray(pose[:3], dtype=np.float64)
     rng = item_rng(params.seed, Stream.SAMPLES_SCENE, index, attempt)
     cams = camera_poses(
@@ -299,12 +324,7 @@ def scene_optimum(
     )
     best, best_q = None, 0.0
     for k, cam in enumerate(cams):
-        obs = pool.renderer.render(cam)
-        centre_cam = quat_to_matrix(cam[3:]).T @ (centre - cam[:3])
-        obj_pts, scene_pts, _ = split_observation(
-            obs, K, pool.geoms[body], centre_cam, params.render, params.camera.far_m
-        )
-        view = scene_view(obj, scale, pose, K.as_dict(), layout.table_z, obj_pts, scene_pts, cam, k)
+        view = pool.candidate_view(params, body, obj, scale, pose, cam, k)
         q_rng = item_rng(params.seed, Stream.SAMPLES_SCENE, index, attempt, k)
         q = mean_quality(quality_fn, view, q_rng, params.scoring)
         if q > best_q:

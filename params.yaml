@@ -76,12 +76,14 @@ samples:
   label: eq1              # eq1: canonical optimum + Eq. 1 (paper) | yaw: the optimum of the nearest render.yaws_deg bin | world: the canonical optimum kept fixed in the world
                           # | scene: the best of scene_views views scored in the sample's own scene (docs/scene_labels.md)
   scene_views: 16         # candidate views per sample for label: scene (the oracle's count in make results)
+  scene_scores: false     # also store each sample's scene_views candidates and their scores in its own scene: a model.critic's targets (docs/critic.md)
 model:
   modalities: points_mask           # points_mask | points | mask
   point_encoders: pointnext_pointnet2   # | pointnext | pointnet2 | pointnet2_mlp | pointnext_mlp
   fusion: transformer               # | mlp
   input_frame: world                # | camera (paper) | gravity: world = the cloud in the world axes, centred on the camera
   privileged_pose: false            # true: the sim-only ceiling, the object's true pose as one more input (docs/architecture.md)
+  critic: false                     # true: also a head that scores candidate views, trained on samples.scene_scores (docs/critic.md)
   width: 128
   layers: 2
   heads: 4
@@ -98,6 +100,7 @@ train:
   step_size: 1           # paper: x0.7 every 20 of 100 epochs; compressed to every epoch of the 5 here
   gamma: 0.7
   lambda_rot: 0.1         # Eq. 3 weight of the rotation term (1.0 let it dominate the loss ~12x)
+  critic_weight: 0.01     # weight of a model.critic head's loss (1 = a constant score); read only with model.critic
   num_workers: 0
   shuffle_buffer: 1024
   device: cpu
@@ -106,6 +109,7 @@ evaluate:
   trials: 80              # per group (paper 250)
   top_n: 5
   oracle_views: 32
+  critic_views: 64        # candidates a model.critic checkpoint scores in the critic relook (none rendered)
   grip_force_n: 20.0
   lift_m: 0.1
   bootstrap: 2000

@@ -219,7 +219,13 @@ class SamplesConfig(_Section):
         16,
         ge=1,
         description="candidate views rendered and scored per sample for samples.label: scene "
-        "(results.oracle_views is 16)",
+        "and samples.scene_scores (results.oracle_views is 16)",
+    )
+    scene_scores: bool = Field(
+        False,
+        description="also store each sample's scene_views candidates and their scores in its "
+        "own scene (scene_dt, scene_score), whatever the label: what a model.critic head is "
+        "trained on (docs/critic.md); about 50x the samples stage's time",
     )
 
     @model_validator(mode="after")
@@ -247,6 +253,11 @@ class ModelConfig(_Section):
         description="the sim-only ceiling (docs/architecture.md, 'The privileged ceiling'): the "
         "object's true pose relative to the camera enters as a token; a robot does not know it",
     )
+    critic: bool = Field(
+        False,
+        description="also a head that scores candidate views (docs/critic.md), trained on "
+        "samples.scene_scores and used by the evaluation's critic relook; needs points",
+    )
     width: int = Field(128, ge=8)
     layers: int = Field(2, ge=1)
     heads: int = Field(4, ge=1)
@@ -259,6 +270,11 @@ class ModelConfig(_Section):
     def _heads(self) -> ModelConfig:
         if self.width % self.heads:
             raise ValueError("model.width must be divisible by model.heads")
+        if self.critic and not self.use_points:
+            raise ValueError(
+                "model.critic scores views from the cloud's centroid: use model.modalities "
+                "points_mask or points, or set model.critic: false"
+            )
         return self
 
     @property
@@ -294,6 +310,12 @@ class TrainConfig(_Section):
     )
     gamma: float = Field(0.7, gt=0, le=1)
     lambda_rot: float = Field(0.1, ge=0, description="Eq. 3 weight of the rotation term")
+    critic_weight: float = Field(
+        0.01,
+        ge=0,
+        description="weight of a model.critic head's loss, 1 = no better than a constant score "
+        "(docs/critic.md); read only with model.critic",
+    )
     num_workers: int = Field(0, ge=0)
     shuffle_buffer: int = Field(1024, ge=1)
     device: Literal["cpu", "cuda", "auto"] = "cpu"
@@ -325,6 +347,12 @@ class EvaluateConfig(_Section):
     trials: int = Field(80, ge=1, description="trials per group (paper 250)")
     top_n: int = Field(5, ge=1, description="grasps executed per view (SR-5)")
     oracle_views: int = Field(32, ge=1)
+    critic_views: int = Field(
+        64,
+        ge=1,
+        description="candidate views a model.critic checkpoint scores in the critic relook "
+        "(drawn as the oracle's, never rendered; docs/critic.md)",
+    )
     grip_force_n: float = Field(20.0, gt=0)
     lift_m: float = Field(0.10, gt=0)
     bootstrap: int = Field(2000, ge=100)

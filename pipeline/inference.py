@@ -117,12 +117,14 @@ def read_mask(path: Path | str) -> np.ndarray:
 
 
 def stored_model_config(cfg: ModelConfig) -> dict[str, Any]:
-    """The model config as checkpoints and params hashes store it: ``privileged_pose`` only when
-    set, so checkpoints written before the key existed read as what they are (not privileged)
-    and a retrain of the same params writes the same bytes as before."""
+    """The model config as checkpoints and params hashes store it: ``privileged_pose`` and
+    ``critic`` only when set, so checkpoints written before the keys existed read as what they
+    are (neither privileged nor a critic) and a retrain of the same params writes the same bytes
+    as before."""
     out = cfg.model_dump(mode="json")
-    if not cfg.privileged_pose:
-        del out["privileged_pose"]
+    for key in ("privileged_pose", "critic"):  # keys added later, stored only when set
+        if not out[key]:
+            del out[key]
     return out
 
 
@@ -130,8 +132,12 @@ def params_hash(cfg_model: ModelConfig, cfg_train: TrainConfig) -> str:
     """sha256 of the canonical JSON of the model and train params that made a checkpoint.
 
     A null ``train.seed`` (the global seed's training, as before the field existed) is left out,
-    so those checkpoints keep their hash; the global seed itself is never part of it."""
-    train = cfg_train.model_dump(mode="json", exclude={"seed"} if cfg_train.seed is None else None)
+    so those checkpoints keep their hash; the global seed itself is never part of it.  So is
+    ``train.critic_weight`` for a model without ``model.critic``, which never reads it."""
+    exclude = set() if cfg_train.seed is not None else {"seed"}
+    if not cfg_model.critic:
+        exclude.add("critic_weight")
+    train = cfg_train.model_dump(mode="json", exclude=exclude or None)
     blob = json.dumps(
         {"model": stored_model_config(cfg_model), "train": train},
         sort_keys=True,
@@ -259,20 +265,14 @@ def forward_one(
         torch.set_num_threads(threads)
 
 
-@torch.no_grad()
-def predict(
+def decision_inputs(
     model: LoadedModel,
     mask: np.ndarray,
     points: np.ndarray,
     cam_q: np.ndarray | None = None,
     obj_rel: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Preprocessed inputs (mask (M, M), points (P, 3) camera frame) -> Δt (3,) m, Δq (4,) w>=0,
-    both in the camera frame.  ``cam_q`` (4,): the camera's world orientation w-x-y-z, which a
-    checkpoint whose ``model.input_frame`` is not ``camera`` needs (ignored otherwise).
-    ``obj_rel`` (9,): the object's true pose in the camera frame
-    (:func:`pipeline.geometry.object_in_camera`), which only the privileged ceiling
-    (``model.privileged_pose``) needs."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """:func:`predict`'s inputs, checked, as batch-1 tensors (mask, points, cam_q, obj_rel)."""
     rel = None
     if model.cfg.privileged_pose:
         r = None if obj_rel is None else np.asarray(obj_rel, dtype=np.float64).reshape(-1)
@@ -304,9 +304,57 @@ def predict(
         )
     m = torch.from_numpy(mask.astype(np.float32))[None, None]  # (1, 1, M, M)
     p = torch.from_numpy(points)[None]  # (1, P, 3)
+    return m, p, q, rel
+
+
+@torch.no_grad()
+def predict(
+    model: LoadedModel,
+    mask: np.ndarray,
+    points: np.ndarray,
+    cam_q: np.ndarray | None = None,
+    obj_rel: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Preprocessed inputs (mask (M, M), points (P, 3) camera frame) -> Δt (3,) m, Δq (4,) w>=0,
+    both in the camera frame.  ``cam_q`` (4,): the camera's world orientation w-x-y-z, which a
+    checkpoint whose ``model.input_frame`` is not ``camera`` needs (ignored otherwise).
+    ``obj_rel`` (9,): the object's true pose in the camera frame
+    (:func:`pipeline.geometry.object_in_camera`), which only the privileged ceiling
+    (``model.privileged_pose``) needs."""
+    m, p, q, rel = decision_inputs(model, mask, points, cam_q, obj_rel)
     dt, dq = forward_one(model.decision or model.net, m, p, q, rel)
     dq = geometry.canonical_quat(dq[0].double().numpy())
     return dt[0].double().numpy(), dq / np.linalg.norm(dq)
+
+
+@torch.no_grad()
+def critic_scores(
+    model: LoadedModel,
+    mask: np.ndarray,
+    points: np.ndarray,
+    cam_q: np.ndarray | None,
+    views: np.ndarray,
+    obj_rel: np.ndarray | None = None,
+) -> np.ndarray:
+    """A ``model.critic`` checkpoint's scores (K,) for candidate positions ``views`` (K, 3), given
+    as Eq. 2's Δt in the current camera frame (metres); higher is better (docs/critic.md).  One
+    eager batch-1 encoding on one thread, as :func:`forward_one`."""
+    if model.net.critic_head is None:
+        raise MvpError(
+            "critic: this checkpoint has no critic head; train one with model.critic: true on "
+            "samples made with samples.scene_scores: true (docs/critic.md)"
+        )
+    v = np.asarray(views, dtype=np.float32)
+    if v.ndim != 2 or v.shape[1] != 3 or not len(v) or not np.isfinite(v).all():
+        raise MvpError(f"critic: expected (K, 3) finite candidate offsets, got shape {v.shape}")
+    m, p, q, rel = decision_inputs(model, mask, points, cam_q, obj_rel)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _, _, s = model.net.forward_critic(m, p, q, rel, torch.from_numpy(v)[None])
+    finally:
+        torch.set_num_threads(threads)
+    return s[0].double().numpy()
 
 
 def target_pose(cam_pose7: np.ndarray, dt: np.ndarray, dq: np.ndarray) -> np.ndarray:

@@ -32,7 +32,7 @@ from pipeline.dataset.loader import SamplesDataset, make_loader, open_store, rea
 from pipeline.errors import MvpError
 from pipeline.inference import checkpoint_payload, params_hash
 from pipeline.io import atomic_file, write_json
-from pipeline.model.loss import mvp_loss
+from pipeline.model.loss import critic_loss, mvp_loss
 from pipeline.model.mvpnet import MVPNet, build_model
 
 
@@ -162,15 +162,29 @@ def model_inputs(
 
 
 def train_epoch(
-    net: MVPNet, loader, opt: torch.optim.Optimizer, lambda_rot: float, device
+    net: MVPNet,
+    loader,
+    opt: torch.optim.Optimizer,
+    lambda_rot: float,
+    device,
+    critic: tuple[float, float] | None = None,
 ) -> dict[str, float]:
+    """One epoch; ``critic`` (weight, scale²) adds a ``model.critic`` head's loss
+    (:func:`pipeline.model.loss.critic_loss`)."""
     net.train()
     sums: dict[str, float] = {}
     n = 0
     for batch in loader:
         b = _to(batch, device)
-        dt, dq = net(*model_inputs(net, b))
-        loss, parts = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], lambda_rot)
+        if critic is None:
+            dt, dq = net(*model_inputs(net, b))
+            loss, parts = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], lambda_rot)
+        else:
+            dt, dq, s_hat = net.forward_critic(*model_inputs(net, b), b["scene_dt"])
+            loss, parts = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], lambda_rot)
+            lc = critic_loss(s_hat, b["scene_score"], critic[1])
+            loss = loss + critic[0] * lc
+            parts = {**parts, "loss": float(loss.detach()), "loss_critic": float(lc.detach())}
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -194,6 +208,48 @@ def predict_split(
         for lst, v in zip(out, (dt, dq, b["delta_t"], b["delta_q"]), strict=True):
             lst.append(v.double().cpu().numpy())
     return tuple(np.concatenate(v) for v in out)  # type: ignore[return-value]
+
+
+@torch.no_grad()
+def critic_choices(net: MVPNet, loader, device) -> tuple[np.ndarray, np.ndarray]:
+    """(the critic's scores (N, K), the scene's scores (N, K)) over a split in stored order."""
+    net.eval()
+    s_hat, s = [], []
+    for batch in loader:
+        b = _to(batch, device)
+        _, _, sh = net.forward_critic(*model_inputs(net, b), b["scene_dt"])
+        s_hat.append(sh.double().cpu().numpy())
+        s.append(b["scene_score"].double().cpu().numpy())
+    return np.concatenate(s_hat), np.concatenate(s)
+
+
+def critic_metrics(
+    s_hat: np.ndarray, s: np.ndarray, views: np.ndarray, label_dt: np.ndarray, scale2: float
+) -> dict[str, float]:
+    """How a critic's choice among each sample's stored candidates ``views`` (N, K, 3) compares,
+    in the scene's own scores ``s`` (N, K): ``critic_regret`` (the best score − the chosen one's,
+    mean over samples), the same for a random candidate (the mean score) and for the candidate
+    nearest the Eq. 2 label ``label_dt`` (N, 3), the view the regression head learns;
+    ``critic_top1``: the share of samples where it chose the best; ``critic_loss``."""
+    rows = np.arange(len(s))
+    best = s.max(axis=1)
+    dc = s_hat - s_hat.mean(1, keepdims=True) - (s - s.mean(1, keepdims=True))
+    near = np.linalg.norm(views - label_dt[:, None], axis=-1).argmin(1)
+    return {
+        "critic_loss": float(np.mean(dc**2) / scale2),
+        "critic_regret": float(np.mean(best - s[rows, s_hat.argmax(1)])),
+        "random_regret": float(np.mean(best - s.mean(1))),
+        "label_regret": float(np.mean(best - s[rows, near])),
+        "critic_top1": float(np.mean(s_hat.argmax(1) == s.argmax(1))),
+    }
+
+
+def test_critic(net: MVPNet, loader, samples_path, scale2: float, device) -> dict[str, float]:
+    """:func:`critic_metrics` over a split (the loader's, in stored order)."""
+    s_hat, s = critic_choices(net, loader, device)
+    split = loader.dataset.split
+    a = read_arrays(samples_path, split, ("scene_dt", "delta_t"))
+    return critic_metrics(s_hat, s, a["scene_dt"].astype(np.float64), a["delta_t"], scale2)
 
 
 def evaluate_split(net: MVPNet, loader, lambda_rot: float, device) -> dict[str, float]:
@@ -222,6 +278,7 @@ def train(
             f"{samples_path}/test: empty; raise samples.test_fraction so training can be evaluated"
         )
     device = resolve_device(cfg_train.device)
+    scene = cfg_model.critic  # the critic head trains on the samples' scene scores
     # decoded shards kept for the run (in this process): read once, not once per epoch
     blocks: dict = {}
     train_ds = SamplesDataset(
@@ -231,8 +288,19 @@ def train(
         buffer=cfg_train.shuffle_buffer,
         seed=seed,
         cache=blocks,
+        scene=scene,
     )
-    test_ds = SamplesDataset(samples_path, "test", shuffle=False, cache=blocks)
+    test_ds = SamplesDataset(samples_path, "test", shuffle=False, cache=blocks, scene=scene)
+    critic = None
+    if scene:
+        scores = read_arrays(samples_path, "train", ("scene_score",))["scene_score"]
+        scale2 = float(np.mean(np.var(scores.astype(np.float64), axis=1)))
+        if not scale2 > 0:
+            raise MvpError(
+                f"{samples_path}/train/scene_score: every sample's candidates score alike, so a "
+                "critic has nothing to learn; check scoring.quality, or set model.critic: false"
+            )
+        critic = (cfg_train.critic_weight, scale2)
     train_dl = make_loader(train_ds, cfg_train.batch_size, cfg_train.num_workers)
     test_dl = make_loader(test_ds, cfg_train.batch_size, cfg_train.num_workers)
     live = Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None)
@@ -244,8 +312,10 @@ def train(
         bar = tqdm(range(cfg_train.epochs), desc="train (epochs)", unit="epoch")
         for epoch in bar:
             train_ds.set_epoch(epoch)
-            tr = train_epoch(net, train_dl, opt, cfg_train.lambda_rot, device)
+            tr = train_epoch(net, train_dl, opt, cfg_train.lambda_rot, device, critic)
             te = evaluate_split(net, test_dl, cfg_train.lambda_rot, device)
+            if critic is not None:
+                te |= test_critic(net, test_dl, samples_path, critic[1], device)
             for k, v in tr.items():
                 live.log_metric(f"train/{k}", v)
             for k, v in te.items():
@@ -288,6 +358,8 @@ def train(
         "n_test": info.sizes["test"],
         "params_hash": phash,
     }
+    if critic is not None:
+        metrics["critic_scale2"] = critic[1]
     with atomic_file(out_checkpoint) as tmp:
         torch.save(
             checkpoint_payload(net.cpu(), cfg_model, info.n_points, info.mask_size, phash), tmp

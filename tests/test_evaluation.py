@@ -25,6 +25,10 @@ from tests.samples_fixture import write_synthetic_samples
 WIN, LOSE = 0.071, 0.02  # scripted widths: the fake executor succeeds iff width > 0.05
 
 
+# every relook a checkpoint without the critic head runs (the critic relook is absent there)
+PLAIN = tuple(m for m in ev.METHODS if m != "critic")
+
+
 def make_checkpoint(path, params):
     torch.manual_seed(0)
     net = build_model(params.model)
@@ -134,7 +138,7 @@ def test_sr_arithmetic_through_the_trial_loop(setup):
         for i in range(2):
             exe = ScriptedExecutor()
             r = ev.run_trial(job, g, i, dets, exe, constant_quality)
-            assert set(r.views) == set(ev.METHODS)
+            assert set(r.views) == set(PLAIN)
             # methods that land on the same pose share its grasps; every other view executes
             assert len(exe.calls) == len(fresh(r)) * (5 + 2)
             for v in r.views.values():
@@ -147,7 +151,7 @@ def test_sr_arithmetic_through_the_trial_loop(setup):
             results.append(r)
     m = ev.aggregate(results, [], p)
     for g in ("similar", "novel"):
-        for meth in ev.METHODS:
+        for meth in PLAIN:
             assert m["antipodal"][g][meth]["sr1"] == 100.0
             assert m["antipodal"][g][meth]["sr5"] == pytest.approx(60.0)
             assert m["tsdf"][g][meth]["sr1"] == 0.0
@@ -172,7 +176,7 @@ def test_same_seed_same_trials_in_any_order(setup):
 
     def poses(group, trial):
         r = ev.run_trial(job, group, trial, dets, ScriptedExecutor(), constant_quality)
-        return np.stack([r.views[m].cam_pose for m in ev.METHODS])
+        return np.stack([r.views[m].cam_pose for m in PLAIN])
 
     alone = poses("similar", 1)
     poses("novel", 0)  # another trial first: no state may leak between trials
@@ -295,11 +299,11 @@ def test_stage_end_to_end_on_a_tiny_profile(setup, tmp_path, params_file):
     m = json.loads((out / "evaluate.json").read_text())
     for det in ("antipodal", "tsdf"):
         for g in ("similar", "novel"):
-            for meth in ev.METHODS:
+            for meth in PLAIN:
                 row = m[det][g][meth]
                 assert set(row) == {"sr1", "sr5", "travel_m", "decision_s"}
                 assert 0.0 <= row["sr5"] <= 100.0 and row["sr1"] in (0.0, 100.0)
-        assert m["correlation"][det]["n_views"] == len(ev.METHODS) * 2  # one trial per group
+        assert m["correlation"][det]["n_views"] == len(PLAIN) * 2  # one trial per group
     assert m["antipodal"]["similar"]["oracle"]["decision_s"] > 0
     assert m["declutter"]["initial"]["objects"] == 3
     assert m["timing"]["mean_trial_s"] > 0

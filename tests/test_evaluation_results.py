@@ -376,7 +376,8 @@ def test_results_command_on_the_tiny_profile(tmp_path, params_file):
     assert m["timing"]["results_mode"] is True and m["timing"].get("mean_quality_views", 0) >= 0
     for det in ("antipodal", "tsdf"):
         for g in ("similar", "novel"):
-            assert set(m[det][g]) == set(ev.METHODS)
+            # every method but the critic relook, absent for a checkpoint without the head
+            assert set(m[det][g]) == set(ev.METHODS) - {"critic"}
             ci = m["ci"][det][g]
             for k in ("optimized", "optimized-random", "optimized-heuristic", "optimized-label"):
                 assert ci[k]["sr5"]["low"] <= ci[k]["sr5"]["diff"] <= ci[k]["sr5"]["high"]

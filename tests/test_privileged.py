@@ -116,7 +116,8 @@ def test_checkpoints_store_the_flag_only_when_set(tmp_path):
     payload = checkpoint_payload(build_model(plain), plain, 32, 32, "h")
     assert "privileged_pose" not in payload["model_config"]
     legacy = plain.model_dump(mode="json")
-    del legacy["privileged_pose"]  # how every checkpoint before the key stored its config
+    for key in ("privileged_pose", "critic"):  # how every checkpoint before the keys stored it
+        del legacy[key]
     assert payload["model_config"] == legacy
     priv = plain.model_copy(update={"privileged_pose": True})
     assert params_hash(priv, TrainConfig()) != params_hash(plain, TrainConfig())

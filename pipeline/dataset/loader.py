@@ -17,7 +17,7 @@ import torch
 import zarr
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from pipeline.dataset.schema import SAMPLE_ARRAYS, SPLITS
+from pipeline.dataset.schema import SAMPLE_ARRAYS, SCENE_ARRAYS, SPLITS
 from pipeline.errors import MvpError
 from pipeline.geometry import object_in_camera
 
@@ -94,7 +94,10 @@ class SamplesDataset(IterableDataset):
     ``delta_t`` (3,) float32; ``delta_q`` (4,) float32 w-x-y-z; ``cam_q`` (4,) float32, the
     camera's world orientation w-x-y-z (``model.input_frame``); ``obj_rel`` (9,) float32, the
     object's true pose in the camera frame (``model.privileged_pose`` only,
-    :func:`pipeline.geometry.object_in_camera`); ``index`` int64 row in the split.
+    :func:`pipeline.geometry.object_in_camera`); ``index`` int64 row in the split.  With
+    ``scene``: ``scene_dt`` (K, 3) and ``scene_score`` (K,) float32, the sample's candidate
+    views and their quality in its own scene (``samples.scene_scores``, a ``model.critic``'s
+    targets).
 
     Args:
         shuffle: permute shards per epoch and shuffle samples inside a buffer of ``buffer`` items.
@@ -119,11 +122,20 @@ class SamplesDataset(IterableDataset):
         buffer: int = 1024,
         seed: int = 0,
         cache: dict | None = None,
+        scene: bool = False,
     ) -> None:
         super().__init__()
         if split not in SPLITS:
             raise MvpError(f"split {split!r}: use one of {SPLITS}")
-        _, self.info = open_store(path)
+        root, self.info = open_store(path)
+        missing = [a for a in SCENE_ARRAYS if scene and a not in root[split]]
+        if missing:
+            raise MvpError(
+                f"{path}/{split}: arrays {missing} missing, which model.critic trains on; make "
+                "the samples with samples.scene_scores: true (docs/critic.md) or set "
+                "model.critic: false"
+            )
+        self.scene = scene
         self.path, self.split = Path(path), split
         self.shuffle, self.buffer, self.seed = shuffle, max(1, buffer), seed
         self.epoch = 0
@@ -148,7 +160,7 @@ class SamplesDataset(IterableDataset):
 
     def _block(self, arrays: dict, s0: int, s1: int) -> dict[str, torch.Tensor]:
         """Rows s0:s1 of the split as the model's tensors (one read per shard)."""
-        key = (str(self.path), self.split, s0, s1)
+        key = (str(self.path), self.split, s0, s1, self.scene)
         if self.cache is not None and key in self.cache:
             return self.cache[key]
         block = {n: np.asarray(a[s0:s1]) for n, a in arrays.items()}
@@ -161,19 +173,23 @@ class SamplesDataset(IterableDataset):
             "cam_q": torch.from_numpy(block["cam_pose"][:, 3:].astype(np.float32)),
             "obj_rel": torch.from_numpy(rel),
         }
+        for name in SCENE_ARRAYS if self.scene else ():
+            out[name] = torch.from_numpy(block[name].astype(np.float32, copy=False))
         if self.cache is not None:
             self.cache[key] = out
         return out
 
     def _read(self, shards: list[tuple[int, int]]) -> Iterator[dict[str, torch.Tensor]]:
         grp = zarr.open_group(self.path, mode="r")[self.split]
-        arrays = {n: grp[n] for n in MODEL_ARRAYS}
+        arrays = {n: grp[n] for n in MODEL_ARRAYS + (SCENE_ARRAYS if self.scene else ())}
         for s0, s1 in shards:
             b = self._block(arrays, s0, s1)
             mask, points, dt, dq = b["mask"], b["points"], b["delta_t"], b["delta_q"]
             cam_q, obj_rel = b["cam_q"], b["obj_rel"]
             for i in range(s1 - s0):
+                extra = {name: b[name][i] for name in SCENE_ARRAYS if self.scene}
                 yield {
+                    **extra,
                     "mask": mask[i],
                     "points": points[i],
                     "delta_t": dt[i],

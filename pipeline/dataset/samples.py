@@ -8,8 +8,9 @@ touch only the optional RGB, stored with ``samples.rgb``, and come from their ow
 orientation offsets.  The rendered target mask and masked cloud are preprocessed exactly as at
 inference (:func:`pipeline.dataset.preprocess.preprocess_observation`), and the label is paper Eq. 2 with
 t_best from Eq. 1 (``samples.label``: eq1, yaw, world), or with ``samples.label: scene`` the best
-of ``samples.scene_views`` views scored in the sample's own scene (:func:`scene_optimum`,
-docs/scene_labels.md).  A draw is rejected (and counted) when t_best leaves the admissible region,
+of ``samples.scene_views`` views scored in the sample's own scene (:func:`scene_candidates`,
+docs/scene_labels.md).  ``samples.scene_scores`` stores those candidates and their scores with any
+label, for a ``model.critic`` head (docs/critic.md).  A draw is rejected (and counted) when t_best leaves the admissible region,
 the target is out of view or its mask is empty (or, for scene, no candidate scores above 0); then
 the next attempt is drawn.
 
@@ -62,6 +63,8 @@ class Draw:
     object_index: int
     rejected: Counter
     rgb: np.ndarray | None = None  # (M, M, 3) u1, only with samples.rgb
+    scene_dt: np.ndarray | None = None  # (K, 3) f4, only with samples.scene_scores
+    scene_score: np.ndarray | None = None  # (K,) f4, only with samples.scene_scores
 
 
 def usable_objects(optima: dict[str, Any], similar_ids: list[str]) -> tuple[list[str], dict]:
@@ -281,7 +284,7 @@ def label_optimum(
         return optimum_at_yaw(rec, None)
     if label == "scene":
         raise MvpError(
-            "samples.label: scene is chosen in each sample's scene (scene_optimum), not read from "
+            "samples.label: scene is chosen in each sample's scene (scene_candidates), not read from "
             "optima.json"
         )
     if pose is None or rest is None:
@@ -297,7 +300,7 @@ def label_optimum(
     return optimum_at_yaw(rec, relative_yaw(pose[3:], rest[3:]))
 
 
-def scene_optimum(
+def scene_candidates(
     params: Params,
     pool: Pool,
     body: int,
@@ -308,12 +311,13 @@ def scene_optimum(
     quality_fn,
     index: int,
     attempt: int,
-) -> np.ndarray | None:
-    """(3,) ``samples.label: scene``'s t_best (world): the best of ``samples.scene_views``
-    admissible views of the sample's own scene (the object at ``pose``, its distractors, the
-    compartment's walls), each rendered, split as the render stage splits a view and scored by
+) -> tuple[np.ndarray, np.ndarray]:
+    """``samples.scene_views`` admissible views of the sample's own scene (the object at
+    ``pose``, its distractors, the compartment's walls) and their quality: (cams (K, 7) world,
+    scores (K,)).  Each is rendered, split as the render stage splits a view and scored by
     ``scoring.quality``: the evaluation's oracle, aimed at the true centre
-    (docs/scene_labels.md).  The first best on ties; None when no view scores above 0."""
+    (docs/scene_labels.md).  The stream ``samples-scene`` keyed by (index, attempt[, k]), so the
+    other arrays' draws do not move."""
     from pipeline.quality import mean_quality
     from pipeline.views import camera_poses, sample_positions
 
@@ -322,14 +326,19 @@ def scene_optimum(
     cams = camera_poses(
         sample_positions(params.samples.scene_views, centre, params.views, layout, rng), centre
     )
-    best, best_q = None, 0.0
+    scores = np.zeros(len(cams), dtype=np.float64)
     for k, cam in enumerate(cams):
         view = pool.candidate_view(params, body, obj, scale, pose, cam, k)
         q_rng = item_rng(params.seed, Stream.SAMPLES_SCENE, index, attempt, k)
-        q = mean_quality(quality_fn, view, q_rng, params.scoring)
-        if q > best_q:
-            best, best_q = cam[:3].copy(), q
-    return best
+        scores[k] = mean_quality(quality_fn, view, q_rng, params.scoring)
+    return np.asarray(cams, dtype=np.float64), scores
+
+
+def scene_best(cams: np.ndarray, scores: np.ndarray) -> np.ndarray | None:
+    """(3,) ``samples.label: scene``'s t_best (world): the best-scoring candidate's position,
+    the first best on ties; None when no view scores above 0."""
+    k = int(np.argmax(scores))
+    return cams[k, :3].copy() if scores[k] > 0.0 else None
 
 
 def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) -> Draw:
@@ -383,8 +392,9 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
             mask, pts, cfg.n_points, cfg.mask_size, rng, cfg.dropout_max
         )
         rgb = resize_rgb(obs.rgb, cfg.mask_size) if cfg.rgb else None
-        if cfg.label == "scene":  # after the initial frame is used: this renders over it
-            t_best = scene_optimum(
+        scene_dt = scene_score = None
+        if cfg.label == "scene" or cfg.scene_scores:  # after the initial frame is used: this
+            cams, scores = scene_candidates(  # renders over it
                 params,
                 pool,
                 pool.body_of[(j, s_i)],
@@ -396,17 +406,25 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
                 index,
                 attempt,
             )
-            if t_best is None:
-                rejected["scene_unscored"] += 1
-                continue
-            p_obj = quat_to_matrix(pose[3:]).T @ (t_best - pose[:3])  # Eq. 1 inverted
+            if cfg.label == "scene":
+                t_best = scene_best(cams, scores)
+                if t_best is None:
+                    rejected["scene_unscored"] += 1
+                    continue
+                p_obj = quat_to_matrix(pose[3:]).T @ (t_best - pose[:3])  # Eq. 1 inverted
+            if cfg.scene_scores:  # the candidates as Eq. 2's Δt from the initial camera
+                R_cam = quat_to_matrix(cam[3:])
+                scene_dt = ((cams[:, :3] - cam[:3]) @ R_cam).astype(np.float32)  # (K, 3)
+                scene_score = scores.astype(np.float32)
         q_target = target_orientation(t_best, pose[:3])
         dt, dq = delta_pose(cam[:3], cam[3:], t_best, q_target)  # Eq. 2
         arrays = (p_small, dt, dq, cam, pose, p_obj)
         if not all(np.all(np.isfinite(a)) for a in arrays):
             rejected["non_finite"] += 1
             continue
-        return Draw(m_small, p_small, dt, dq, cam, pose, p_obj, j, rejected, rgb)
+        return Draw(
+            m_small, p_small, dt, dq, cam, pose, p_obj, j, rejected, rgb, scene_dt, scene_score
+        )
     raise MvpError(
         f"samples: sample {index} was rejected {cfg.max_draws} times ({dict(rejected)}); "
         "check views.* against the optima (plots/views/) or raise samples.max_draws"
@@ -434,6 +452,8 @@ def _shape_of(name: str, params: Params) -> tuple[tuple[int, ...], str]:
         "object_index": ((), "int32"),
         "sample_seed": ((), "int64"),
         "rgb": ((c.mask_size, c.mask_size, 3), "uint8"),
+        "scene_dt": ((c.scene_views, 3), "float32"),
+        "scene_score": ((c.scene_views,), "float32"),
     }[name]
 
 
@@ -441,7 +461,7 @@ def create_store(path: Path, params: Params, object_ids: list[str], intrinsics: 
     """Parent: create the groups and every array at its final size (sharded)."""
     import zarr
 
-    from pipeline.dataset.schema import RGB_ARRAY, SAMPLE_ARRAYS, SPLITS
+    from pipeline.dataset.schema import RGB_ARRAY, SAMPLE_ARRAYS, SCENE_ARRAYS, SPLITS
 
     c = params.samples
     root = zarr.open_group(str(path), mode="w", zarr_format=3)
@@ -458,7 +478,8 @@ def create_store(path: Path, params: Params, object_ids: list[str], intrinsics: 
         assert split in SPLITS
         g = root.create_group(split)
         n = len(idx)
-        for name in SAMPLE_ARRAYS + ((RGB_ARRAY,) if c.rgb else ()):
+        optional = ((RGB_ARRAY,) if c.rgb else ()) + (SCENE_ARRAYS if c.scene_scores else ())
+        for name in SAMPLE_ARRAYS + optional:
             tail, dtype = _shape_of(name, params)
             shard = min(c.shard_size, max(n, 1))
             chunk = shard if c.chunk_size is None else min(c.chunk_size, shard)
@@ -495,6 +516,9 @@ def _write_shard(task: dict[str, Any]) -> dict[str, Any]:
     }
     if params.samples.rgb:
         cols["rgb"] = np.stack([d.rgb for d in draws])
+    if params.samples.scene_scores:
+        cols["scene_dt"] = np.stack([d.scene_dt for d in draws])
+        cols["scene_score"] = np.stack([d.scene_score for d in draws])
     for name, arr in cols.items():
         if not np.all(np.isfinite(arr)):  # never write NaN/inf (checked per draw as well)
             raise MvpError(f"samples: non-finite values in {name} of shard {lo}:{hi}")

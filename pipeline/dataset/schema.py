@@ -38,6 +38,10 @@ object-frame bounding box after scaling).
 ``sample_seed``     (N,) i8         the sample's key: (seed, "samples", index)
 ``rgb``             (N, M, M, 3) u1 randomised RGB frame, letterboxed like ``mask``; only
                                     with ``samples.rgb`` (never read by the model)
+``scene_dt``        (N, K, 3) f4    ``samples.scene_views`` candidate views of the sample's
+                                    own scene, as Eq. 2's Δt from the initial camera; only
+                                    with ``samples.scene_scores`` (docs/critic.md)
+``scene_score``     (N, K) f4       their ``scoring.quality`` in that scene
 ==================  ==============  ======================================================
 
 Root attributes: ``n_points``, ``mask_size``, ``object_ids`` (list), ``intrinsics``, ``shard_size``.
@@ -57,4 +61,5 @@ SAMPLE_ARRAYS = (
     "sample_seed",
 )
 RGB_ARRAY = "rgb"  # optional (samples.rgb)
+SCENE_ARRAYS = ("scene_dt", "scene_score")  # optional (samples.scene_scores)
 SPLITS = ("train", "test")

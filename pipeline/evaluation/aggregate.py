@@ -35,8 +35,14 @@ from pipeline.rng import Stream, item_rng
 # optimized - each, paired
 DECISIVE = ("random", "heuristic", "world_mean", "label", "label_yaw", "label_world")
 SHARES = ("oracle", "label", "label_yaw", "label_world")  # the share of their gain MVPNet realises
-# paired contrasts between two references, a - b: the other label designs against Eq. 1's
-CONTRASTS = (("label_yaw", "label"), ("label_world", "label"), ("label_yaw", "label_world"))
+# paired contrasts between two references, a - b: the other label designs against Eq. 1's, and
+# a model.critic checkpoint's chosen view against its regressed one (docs/critic.md)
+CONTRASTS = (
+    ("label_yaw", "label"),
+    ("label_world", "label"),
+    ("label_yaw", "label_world"),
+    ("critic", "optimized"),
+)
 
 
 def method_counts(results: Sequence[TrialResult], method: str, detector: str, top_n: int):

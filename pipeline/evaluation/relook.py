@@ -417,4 +417,31 @@ def _label_world(ctx: RelookContext) -> Decision:
     return _clamped_aimed(ctx, ctx.label_world_pos, "label_world")
 
 
+@register_relook("critic")
+def _critic(ctx: RelookContext) -> Decision:
+    """A ``model.critic`` checkpoint's choice (docs/critic.md): ``evaluate.critic_views``
+    admissible views drawn around the estimated centre as the oracle's are, scored by the
+    network from the initial observation alone (nothing rendered), the best one aimed at the
+    estimated centre.  Absent for a checkpoint without a critic head; with nothing seen, stay."""
+    from pipeline.inference import critic_scores, preprocess
+    from pipeline.views import sample_positions
+
+    net = ctx.net()  # loaded once per process, outside the decision time
+    if net.net.critic_head is None:
+        return Decision(None)
+    view = ctx.view0
+    if int(view.mask.sum()) < MIN_MASK_PIXELS or len(view.obj_points) < MIN_MASK_PIXELS:
+        return Decision(view.cam_pose.copy())
+    rng = ctx.stream("critic")
+    pos = sample_positions(
+        ctx.params.evaluate.critic_views, ctx.centre, ctx.params.views, ctx.layout, rng
+    )
+    m, p = preprocess(
+        view.mask, points=view.obj_points, n_points=net.n_points, mask_size=net.mask_size, rng=rng
+    )
+    R = quat_to_matrix(view.cam_pose[3:])
+    s = critic_scores(net, m, p, view.cam_pose[3:], (pos - view.cam_pose[:3]) @ R)
+    return Decision(aimed_pose(pos[int(np.argmax(s))], ctx.centre))
+
+
 METHODS = tuple(RELOOKS)

@@ -33,6 +33,7 @@ LABELS = {
     "label_yaw": "Label view, yaw bins (optimum rendered nearest the true yaw)",
     "label_world": "Label view, world-fixed (canonical optimum's world offset, not turned)",
     "world_mean": "World mean (training set's mean optimum offset)",
+    "critic": "Critic (MVPNet's best-scored of evaluate.critic_views candidates)",
 }
 FIGURE_METHODS = ("initial", "optimized", "label", "heuristic")
 WIDE_CI_PTS = 4.5  # half-width above which the report says the intervals are too wide to decide
@@ -202,9 +203,11 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
     if rows:
         lines += [
             "",
-            "Label designs, paired on the same trials (`label_yaw`: the optimum rendered nearest "
+            "Designs paired on the same trials (`label_yaw`: the optimum rendered nearest "
             "the object's yaw; `label_world`: the canonical optimum's world offset, not turned "
-            "with the object; `label`: Eq. 1's canonical optimum; docs/yaw_labels.md):",
+            "with the object; `label`: Eq. 1's canonical optimum; docs/yaw_labels.md; "
+            "`critic`: the network's best-scored candidate against its own regressed view, "
+            "docs/critic.md):",
             "",
             "| Detector | Group | Comparison | ΔSR-5 [CI] | ± | ΔSR-1 [CI] |",
             "|---|---|---|---|---|---|",

@@ -216,6 +216,8 @@ def run_trial(
                 continue
             if name in ("optimized", "optimized_aimed"):
                 _ = ctx.prediction()  # computed once, timed inside (without the loading)
+            elif name == "critic":
+                _ = ctx.net()  # loaded once per process, outside the decision time
             t = time.perf_counter()
             d = R.RELOOKS[name](ctx)
             if d.pose is None:

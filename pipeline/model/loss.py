@@ -1,4 +1,5 @@
-"""The training loss (paper Eq. 3): L = ||t̂ − t||² + λ · 2·acos(|⟨q̂, q⟩|).
+"""The training loss (paper Eq. 3): L = ||t̂ − t||² + λ · 2·acos(|⟨q̂, q⟩|), and a
+``model.critic`` head's (:func:`critic_loss`, docs/critic.md).
 
 ``|⟨q̂, q⟩|`` makes q and −q the same rotation.  acos has an infinite derivative at 1, so the dot
 product is clamped to ``1 − DOT_EPS`` first: the gradient stays finite (at most
@@ -45,3 +46,13 @@ def mvp_loss(
         "loss_trans": float(lt.detach()),
         "loss_rot": float(lr.detach()),
     }
+
+
+def critic_loss(s_hat: torch.Tensor, s: torch.Tensor, scale2: float) -> torch.Tensor:
+    """A critic's candidate scores ``s_hat`` (B, K) against the scene's quality scores ``s``
+    (B, K): the mean squared error after removing each sample's mean from both (only the order
+    of a sample's views matters to the choice, and a scene's overall level is not what the head
+    should spend itself on), divided by ``scale2``, the training split's mean within-sample
+    variance of ``s``: 1 is a constant predictor, 0 a perfect one."""
+    d = (s_hat - s_hat.mean(-1, keepdim=True)) - (s - s.mean(-1, keepdim=True))
+    return d.square().mean() / scale2

@@ -142,6 +142,30 @@ class MLPFusion(nn.Module):
         return self.mlp(pooled)  # (B, width)
 
 
+#: the critic's candidate offsets are divided by this before its query MLP (views 0.35-0.6 m away)
+CRITIC_SCALE_M = 0.5
+
+
+class CriticHead(nn.Module):
+    """``model.critic``: a score for each candidate view, from the fused feature and the
+    candidate's offset from the camera and from the cloud's centroid, both in the input frame
+    (docs/critic.md).  The scores are relative: training matches them to the scene's quality
+    scores after removing each sample's mean (:func:`pipeline.model.loss.critic_loss`).
+
+    forward(z (B, W), views (B, K, 3), centroid (B, 3)) -> (B, K)."""
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        self.query = MLP(6, width, width)
+        self.score = MLP(2 * width, width, 1)
+
+    def forward(self, z: torch.Tensor, views: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
+        rel = views - centroid.unsqueeze(1)  # (B, K, 3) from the object, as the robot sees it
+        e = self.query(torch.cat([views, rel], dim=-1) / CRITIC_SCALE_M)  # (B, K, W)
+        h = torch.cat([z.unsqueeze(1).expand(-1, e.shape[1], -1), e], dim=-1)  # (B, K, 2W)
+        return self.score(h).squeeze(-1)  # (B, K)
+
+
 class MVPNet(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -178,6 +202,8 @@ class MVPNet(nn.Module):
             last = self.head.net[-1]
             last.weight.mul_(0.1)
             last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, *q0]))
+        # built last: a model without it draws the same initial weights as before it existed
+        self.critic_head = CriticHead(cfg.width) if cfg.critic else None
 
     def for_inference(self) -> MVPNet:
         """An eval-mode copy for CPU decisions: every BatchNorm folded into the convolution before
@@ -207,7 +233,37 @@ class MVPNet(nn.Module):
         """``obj_rel`` (B, 9): the object's true pose in the camera frame
         (:func:`pipeline.geometry.object_in_camera`), read only by a ``model.privileged_pose``
         model."""
-        R = q_r = None
+        z, R, q_r, _ = self.encode(mask, points, cam_q, obj_rel)
+        return self.regress(z, R, q_r)
+
+    def forward_critic(
+        self,
+        mask: torch.Tensor | None,
+        points: torch.Tensor,
+        cam_q: torch.Tensor | None,
+        obj_rel: torch.Tensor | None,
+        views: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(Δt, Δq, scores (B, K)) of a ``model.critic`` model from one encoding; ``views``
+        (B, K, 3): candidate positions as Eq. 2's Δt, in the current camera frame, metres."""
+        if self.critic_head is None:
+            raise ValueError("MVPNet.forward_critic: this model has no critic (model.critic)")
+        z, R, q_r, centroid = self.encode(mask, points, cam_q, obj_rel)
+        if R is not None:
+            views = views @ R.transpose(-1, -2)  # (B, K, 3) in the input frame
+        dt, dq = self.regress(z, R, q_r)
+        return dt, dq, self.critic_head(z, views, centroid)
+
+    def encode(
+        self,
+        mask: torch.Tensor | None,
+        points: torch.Tensor | None,
+        cam_q: torch.Tensor | None = None,
+        obj_rel: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+        """(z (B, width) the fused feature, R and q_R the input frame's rotation or None, the
+        cloud's centroid (B, 3) in the input frame or None without points)."""
+        R = q_r = centroid = None
         if self.cfg.needs_pose:
             if cam_q is None:
                 raise ValueError(
@@ -251,7 +307,12 @@ class MVPNet(nn.Module):
                 rel = rel @ R.transpose(-1, -2)  # each row vector into the input frame
             groups.append(self.privileged_token(rel.reshape(-1, 9)).unsqueeze(1))
         groups = [g + e for g, e in zip(groups, self.group_embedding, strict=True)]
-        z = self.fusion(groups)  # (B, width)
+        return self.fusion(groups), R, q_r, centroid  # z: (B, width)
+
+    def regress(
+        self, z: torch.Tensor, R: torch.Tensor | None, q_r: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The Δt/Δq head on the fused feature, mapped back to the camera frame."""
         out = self.head(z)  # (B, 7)
         dt = out[:, :3]  # (B, 3)
         dq = nn.functional.normalize(out[:, 3:], dim=-1)  # (B, 4)

@@ -262,25 +262,10 @@ def test_a_critic_trains_loads_and_chooses_its_best_view(tmp_path, params_file):
 
 def test_the_report_shows_the_critic_and_its_contrast(params_file):
     from pipeline import evaluation as ev
+    from tests.test_evaluation_results import _trial
 
     p = load_params(params_file(evaluate__detectors=["antipodal"], evaluate__bootstrap=200))
-
-    def trial(t, outcomes):
-        views = {
-            m: ev.ViewResult(
-                cam_pose=np.zeros(7),
-                travel_m=0.1,
-                decision_s=0.01,
-                quality=float("nan"),
-                mask_pixels=100,
-                outcomes={"antipodal": [k < c5 for k in range(5)]},
-                reasons={"antipodal": ["success" if k < c5 else "dropped" for k in range(5)]},
-            )
-            for m, c5 in outcomes.items()
-        }
-        return ev.TrialResult("similar", t, "o0", np.zeros(7), views, [], False, True, None, {})
-
-    rs = [trial(t, {"initial": 1, "optimized": 2, "critic": 3}) for t in range(20)]
+    rs = [_trial("similar", t, {"initial": 1, "optimized": 2, "critic": 3}) for t in range(20)]
     m = ev.aggregate(rs, [], p)
     d = m["ci"]["antipodal"]["similar"]["critic-optimized"]["sr5"]
     assert d["diff"] == pytest.approx(20.0) and d["low"] == d["high"] == pytest.approx(20.0)

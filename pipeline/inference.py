@@ -348,12 +348,8 @@ def critic_scores(
     if v.ndim != 2 or v.shape[1] != 3 or not len(v) or not np.isfinite(v).all():
         raise MvpError(f"critic: expected (K, 3) finite candidate offsets, got shape {v.shape}")
     m, p, q, rel = decision_inputs(model, mask, points, cam_q, obj_rel)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        _, _, s = model.net.forward_critic(m, p, q, rel, torch.from_numpy(v)[None])
-    finally:
-        torch.set_num_threads(threads)
+    views_t = torch.from_numpy(v)[None]  # (1, K, 3)
+    _, _, s = forward_one(lambda *x: model.net.forward_critic(*x, views_t), m, p, q, rel)
     return s[0].double().numpy()
 
 

@@ -150,6 +150,24 @@ def predict_view(
     return pose, clamped, predicted
 
 
+def observed_inputs(
+    model, view: View, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The network's preprocessed inputs from ``view`` (mask (M, M), points (P, 3)), or None when
+    too little of the object is seen to decide from (then a network's relook stays)."""
+    from pipeline.inference import preprocess
+
+    if int(view.mask.sum()) < MIN_MASK_PIXELS or len(view.obj_points) < MIN_MASK_PIXELS:
+        return None
+    return preprocess(
+        view.mask,
+        points=view.obj_points,
+        n_points=model.n_points,
+        mask_size=model.mask_size,
+        rng=rng,
+    )
+
+
 def predict_relook(
     model,
     view: View,
@@ -163,17 +181,12 @@ def predict_relook(
     when nothing was predicted).  ``obj_pose`` (7,): the object's true world pose, passed to the
     network only when it is the privileged ceiling (``model.privileged_pose``)."""
     from pipeline.geometry import object_in_camera
-    from pipeline.inference import predict, preprocess, target_pose
+    from pipeline.inference import predict, target_pose
 
-    if int(view.mask.sum()) < MIN_MASK_PIXELS or len(view.obj_points) < MIN_MASK_PIXELS:
+    seen = observed_inputs(model, view, rng)
+    if seen is None:
         return view.cam_pose.copy(), False, False, None  # nothing to predict from: stay
-    m, p = preprocess(
-        view.mask,
-        points=view.obj_points,
-        n_points=model.n_points,
-        mask_size=model.mask_size,
-        rng=rng,
-    )
+    m, p = seen
     rel = None
     if model.cfg.privileged_pose and obj_pose is not None:
         rel = object_in_camera(view.cam_pose, obj_pose)
@@ -423,22 +436,21 @@ def _critic(ctx: RelookContext) -> Decision:
     admissible views drawn around the estimated centre as the oracle's are, scored by the
     network from the initial observation alone (nothing rendered), the best one aimed at the
     estimated centre.  Absent for a checkpoint without a critic head; with nothing seen, stay."""
-    from pipeline.inference import critic_scores, preprocess
+    from pipeline.inference import critic_scores
     from pipeline.views import sample_positions
 
     net = ctx.net()  # loaded once per process, outside the decision time
     if net.net.critic_head is None:
         return Decision(None)
     view = ctx.view0
-    if int(view.mask.sum()) < MIN_MASK_PIXELS or len(view.obj_points) < MIN_MASK_PIXELS:
-        return Decision(view.cam_pose.copy())
     rng = ctx.stream("critic")
     pos = sample_positions(
         ctx.params.evaluate.critic_views, ctx.centre, ctx.params.views, ctx.layout, rng
     )
-    m, p = preprocess(
-        view.mask, points=view.obj_points, n_points=net.n_points, mask_size=net.mask_size, rng=rng
-    )
+    seen = observed_inputs(net, view, rng)
+    if seen is None:
+        return Decision(view.cam_pose.copy())
+    m, p = seen
     R = quat_to_matrix(view.cam_pose[3:])
     s = critic_scores(net, m, p, view.cam_pose[3:], (pos - view.cam_pose[:3]) @ R)
     return Decision(aimed_pose(pos[int(np.argmax(s))], ctx.centre))

@@ -13,6 +13,10 @@ Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelCon
   ``train_samples_per_s_plain_bn`` the same step with torch's own BatchNorm over every grouped
   row (:func:`~pipeline.model.pointnet2.plain_batchnorm`, the reference), timed interleaved
   with it in this run, and ``train_fused_over_plain`` their ratio.
+  ``train_samples_per_s_torch_max`` the same step with torch's ``max(dim=2)`` over a ball's
+  neighbours instead of the compiled one (:func:`~pipeline.model.pointnet2.torch_argmax`, the
+  reference: the same weights bit for bit), interleaved too, and ``train_max_compiled_over_torch``
+  their ratio.
 * ``train_flops_over_matmul``: the training step's achieved model FLOP/s ÷ the FLOP/s of a bare
   ``torch.matmul`` loop (float32, ``MATMUL_N``², same threads), measured in this run; how close
   training is to what the machine's BLAS delivers (target >= 0.25).  The model's FLOPs are
@@ -47,11 +51,11 @@ from pipeline.geometry import look_at, matrix_to_quat
 from pipeline.inference import preprocess, trace_for_decisions
 from pipeline.model.loss import mvp_loss
 from pipeline.model.mvpnet import build_model, count_parameters
-from pipeline.model.pointnet2 import plain_batchnorm
+from pipeline.model.pointnet2 import plain_batchnorm, torch_argmax
 from pipeline.training import make_optimizer
 
 HALF = np.array([0.025, 0.04, 0.03])  # oracle scene: a box, half extents in metres
-TRAIN_ROUNDS = 5  # alternating blocks of fused and plain-BatchNorm training steps
+TRAIN_ROUNDS = 7  # alternating blocks of each TRAIN_PATHS entry
 TRAIN_BLOCK = 3
 MATMUL_N = 512  # the bare loop's square matmul (float32)
 MATMUL_REPS = 40
@@ -181,22 +185,35 @@ def train_setup(params: Params):
     return step, B
 
 
+#: the training step's paths timed against each other: the default, plain BatchNorm, torch's max
+TRAIN_PATHS = {
+    "default": contextlib.nullcontext,
+    "plain": plain_batchnorm,
+    "torch_max": torch_argmax,
+}
+
+
 def train_throughput(params: Params) -> dict[str, float]:
-    """Seconds per step with the fused BatchNorm paths and with plain BatchNorm: blocks of
-    ``TRAIN_BLOCK`` steps, alternating, ``TRAIN_ROUNDS`` of each (after a warm-up step), the
-    median block; alternating keeps a busy machine's drift out of the ratio."""
+    """Seconds per step on each of ``TRAIN_PATHS``: blocks of ``TRAIN_BLOCK`` steps, alternating,
+    ``TRAIN_ROUNDS`` of each (after a warm-up step), the median block; alternating keeps a busy
+    machine's drift out of the ratios."""
     step, B = train_setup(params)
-    times: dict[bool, list[float]] = {True: [], False: []}
+    times: dict[str, list[float]] = {k: [] for k in TRAIN_PATHS}
     for _ in range(TRAIN_ROUNDS):
-        for fused in (True, False):
-            with contextlib.nullcontext() if fused else plain_batchnorm():
+        for name, path in TRAIN_PATHS.items():
+            with path():
                 step()  # warm-up of this path
                 t0 = time.perf_counter()
                 for _ in range(TRAIN_BLOCK):
                     step()
-                times[fused].append((time.perf_counter() - t0) / TRAIN_BLOCK)
-    fused, plain = (statistics.median(times[k]) for k in (True, False))
-    return {"step_s": fused, "samples_per_s": B / fused, "plain_samples_per_s": B / plain}
+                times[name].append((time.perf_counter() - t0) / TRAIN_BLOCK)
+    fused, plain, torch_max = (statistics.median(times[k]) for k in TRAIN_PATHS)
+    return {
+        "step_s": fused,
+        "samples_per_s": B / fused,
+        "plain_samples_per_s": B / plain,
+        "torch_max_samples_per_s": B / torch_max,
+    }
 
 
 def train_flops(params: Params, plain: bool) -> int:
@@ -287,6 +304,8 @@ def main() -> None:
     result["train_samples_per_s"] = tp["samples_per_s"]
     result["train_samples_per_s_plain_bn"] = tp["plain_samples_per_s"]
     result["train_fused_over_plain"] = tp["samples_per_s"] / tp["plain_samples_per_s"]
+    result["train_samples_per_s_torch_max"] = tp["torch_max_samples_per_s"]
+    result["train_max_compiled_over_torch"] = tp["samples_per_s"] / tp["torch_max_samples_per_s"]
     result["train_step_gflop"] = flops / 1e9
     result["train_step_gflop_executed"] = train_flops(params, plain=False) / 1e9
     result["train_gflop_per_s"] = flops / step_s / 1e9

@@ -24,7 +24,10 @@ from pipeline.model.pointnet2 import (
     farthest_point_sample_naive,
     farthest_point_sample_torch,
     gather_points,
+    max_neighbours,
+    pool_neighbours,
     shared_mlp,
+    torch_argmax,
 )
 from pipeline.model.resnet import ResNet18, load_backbone
 
@@ -246,6 +249,88 @@ def test_ball_query_kernel_is_exact_on_the_sphere_and_thread_independent(threads
             assert torch.equal(ball_query(xyz[1:2], centres[1:2], radius, 20), want[1:2])
     finally:
         torch.set_num_threads(before)
+
+
+def _grouped_with_ties(dtype: torch.dtype) -> torch.Tensor:
+    """A (3, 5, 16, 19) grouped tensor with what a ball's neighbours give: repeated rows (a ball
+    query pads with its first neighbour), exact ties between other rows, ±inf, and NaN."""
+    g = torch.Generator().manual_seed(8)
+    x = torch.randn(3, 5, 16, 19, generator=g).to(dtype)
+    x[:, :, 10:] = x[:, :, :1]  # padding: the first neighbour repeated
+    x[0, 1, 7] = x[0, 1, 3]  # a tie between two neighbours
+    x[1, 2, :, 4] = 0.5  # one channel constant over K
+    x[2, 0, 5, 2] = float("inf")
+    x[2, 0, 9, 2] = float("inf")
+    x[2, 3, :, 6] = float("-inf")
+    x[1, 4, 6, 8] = float("nan")
+    x[1, 4, 12, 8] = float("nan")
+    x[0, 0, 0, 0] = float("nan")
+    return x
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_max_neighbours_is_torch_max_ties_and_nan_included(threads, dtype):
+    """The compiled max over K gives torch.max(x, dim=2) exactly: its values, and its indices
+    under ties (the first), infinities and NaN (the first NaN), whatever the thread count."""
+    x = _grouped_with_ties(dtype)
+    want = x.max(dim=2)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        values, indices = max_neighbours(x)
+    finally:
+        torch.set_num_threads(before)
+    assert indices.dtype == torch.int64 and values.dtype == dtype
+    assert torch.equal(indices, want.indices)
+    assert torch.equal(values.nan_to_num(), want.values.nan_to_num())
+    assert torch.equal(values.isnan(), want.values.isnan())
+    with torch_argmax():  # the reference path is torch's own
+        assert torch.equal(max_neighbours(x)[1], want.indices)
+
+
+def test_pool_neighbours_has_torch_max_values_and_gradient_bit_for_bit():
+    x = _grouped_with_ties(torch.float32).nan_to_num(posinf=3.0, neginf=-3.0).requires_grad_()
+    w = torch.randn(3, 5, 19, generator=torch.Generator().manual_seed(9))
+    y = pool_neighbours(x)
+    (grad,) = torch.autograd.grad((y * w).sum(), x)
+    y_ref = x.max(dim=2).values
+    (grad_ref,) = torch.autograd.grad((y_ref * w).sum(), x)
+    assert torch.equal(y, y_ref) and torch.equal(grad, grad_ref)
+
+
+def test_training_step_is_the_same_with_torch_max():
+    """The compiled max changes no bit of training: three AdamW steps of the default network on
+    a batch of 4 give the same weights and BatchNorm statistics as with torch.max."""
+    import copy
+
+    from pipeline.model.loss import mvp_loss
+
+    g = torch.Generator().manual_seed(3)
+    mask = (torch.rand(4, 1, 96, 96, generator=g) > 0.8).float()
+    points = torch.randn(4, 1024, 3, generator=g) * 0.03 + torch.tensor([0.0, 0.0, 0.45])
+    cam_q = CAM_Q[:1].expand(4, 4)
+    dt_true = torch.randn(4, 3, generator=g) * 0.1
+    dq_true = torch.nn.functional.normalize(torch.randn(4, 4, generator=g), dim=-1)
+    torch.manual_seed(0)
+    net = build_model(ModelConfig()).train()
+    ref = copy.deepcopy(net)
+
+    def train(m):
+        opt = torch.optim.AdamW(m.parameters(), lr=1e-3)
+        for _ in range(3):
+            dt, dq = m(mask, points, cam_q)
+            loss, _ = mvp_loss(dt, dq, dt_true, dq_true, 0.1)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return m.state_dict()
+
+    got = train(net)
+    with torch_argmax():
+        want = train(ref)
+    for name, t in want.items():
+        assert torch.equal(got[name], t), name
 
 
 def test_sine_embedding_distinguishes_cells():

@@ -5,7 +5,8 @@ The building blocks (farthest point sampling, ball query, grouping) are shared w
 batched op has a naive loop reference beside it (``*_naive``), and ``tests/test_model.py`` checks
 that they agree, as pytorch3d does for ``sample_farthest_points``.  On a CPU, FPS follows
 fpsample's exact FPS rule and the ball query PointNet++'s, as numba kernels (both index
-computations, never differentiated).
+computations, never differentiated); so is the training path's max over a ball's neighbours
+(:func:`max_neighbours`), whose gradient is torch's ``max`` backward.
 
 Coordinates entering the encoders are centred on the cloud centroid and divided by
 ``POINT_SCALE_M`` (done in :mod:`pipeline.model.mvpnet`), so radii here are in those units.
@@ -298,6 +299,116 @@ def ball_query_naive(
     return torch.tensor(out, dtype=torch.long)
 
 
+#: the training path's max over a ball's neighbours is :func:`max_neighbours` (``False``:
+#: torch's ``max(dim=2).indices``, the reference that tests and ``benchmarks/model.py`` compare
+#: it against; see :func:`torch_argmax`)
+COMPILED_ARGMAX = True
+
+
+@contextlib.contextmanager
+def torch_argmax() -> Iterator[None]:
+    """Take the neighbour argmax with torch's ``max(dim=2)`` (the reference) for the duration."""
+    global COMPILED_ARGMAX
+    before, COMPILED_ARGMAX = COMPILED_ARGMAX, False
+    try:
+        yield
+    finally:
+        COMPILED_ARGMAX = before
+
+
+@torch.no_grad()
+def max_neighbours(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The maximum over K of a grouped tensor x (B, S, K, C) and its index: values (B, S, C) and
+    indices (B, S, C) int64, exactly ``torch.max(x, dim=2)`` on a CPU: the first index at the
+    maximum, and a NaN is the maximum (its first index), as torch's reduction propagates it.
+    Not differentiated (:func:`pool_neighbours` is).
+
+    On a CPU a numba kernel (:func:`_max_k_rows`): per (b, s) row, one pass over K that keeps
+    each channel's running maximum and its index with selects instead of branches, so LLVM
+    vectorises the channels.  torch's reduction with indices over a non-inner dimension is about
+    5x slower at the first set-abstraction level's (32, 128, 16, 64), where it was the training
+    step's dearest op after the matrix products (docs/architecture.md, "Training speed").  A
+    batch runs on torch's intra-op threads."""
+    if (
+        x.device.type != "cpu"
+        or not COMPILED_ARGMAX
+        or x.dtype not in (torch.float32, torch.float64)
+    ):
+        return tuple(x.max(dim=2))  # type: ignore[return-value]
+    B, S, K, C = x.shape
+    if K == 0:
+        raise IndexError("max_neighbours: an empty neighbour dimension has no maximum")
+    values = np.empty((B * S, C), dtype=x.numpy().dtype)
+    out = np.empty((B * S, C), dtype=np.int64)
+    if out.size:
+        rows = np.ascontiguousarray(x.detach().numpy()).reshape(B * S, K, C)
+        threads = min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS, B * S)
+        if threads > 1:
+            numba.set_num_threads(threads)
+            _max_k_parallel(rows, values, out, threads)
+        else:
+            _max_k_rows(rows, values, out, 0, B * S)
+    return torch.from_numpy(values).view(B, S, C), torch.from_numpy(out).view(B, S, C)
+
+
+class _PoolNeighbours(torch.autograd.Function):
+    """x (B, S, K, C) -> its maximum over K, with torch's ``max`` backward: the gradient goes to
+    the one entry :func:`max_neighbours` chose, scattered into zeros."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        values, idx = max_neighbours(x)
+        ctx.save_for_backward(idx)
+        ctx.shape = x.shape
+        return values
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (idx,) = ctx.saved_tensors
+        out = grad.new_zeros(ctx.shape)
+        return out.scatter_(2, idx.unsqueeze(2), grad.unsqueeze(2))
+
+
+def pool_neighbours(x: torch.Tensor) -> torch.Tensor:
+    """``torch.max(x, dim=2).values`` of a grouped tensor x (B, S, K, C), with its gradient, by
+    :func:`max_neighbours` (the same values, the same gradient)."""
+    if x.device.type != "cpu" or not COMPILED_ARGMAX:
+        return x.max(dim=2).values
+    return _PoolNeighbours.apply(x)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _max_k_rows(x, values, out, start, stop):  # pragma: no cover (compiled)
+    """:func:`max_neighbours` of the rows ``start``..``stop - 1`` of ``x`` (R, K, C) into
+    ``values`` and ``out`` (R, C)."""
+    K, C = x.shape[1], x.shape[2]
+    best = np.empty(C, x.dtype)
+    idx = np.empty(C, np.int32)
+    for r in range(start, stop):
+        for c in range(C):
+            best[c] = x[r, 0, c]
+            idx[c] = 0
+        for k in range(1, K):
+            kk = np.int32(k)
+            for c in range(C):
+                v = x[r, k, c]
+                b = best[c]
+                take = (v > b) | ((v != v) & (b == b))  # larger, or the first NaN
+                best[c] = v if take else b
+                idx[c] = kk if take else idx[c]
+        for c in range(C):
+            values[r, c] = best[c]
+            out[r, c] = idx[c]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _max_k_parallel(x, values, out, chunks):  # pragma: no cover (compiled)
+    """:func:`_max_k_rows` over every row in ``chunks`` chunks, one per thread."""
+    R = x.shape[0]
+    for c in numba.prange(chunks):
+        _max_k_rows(x, values, out, R * c // chunks, R * (c + 1) // chunks)
+
+
 def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x: (B, N, C), idx: (B, ...) int64 -> (B, ..., C).
 
@@ -581,7 +692,7 @@ class PointwiseMLP(nn.Sequential):
         a, c = bn_affine_from_moments(mods[1], mean, ex2, nbr.numel(), sign)
         if sign is not None:
             with torch.no_grad():
-                k = gathered.detach().max(dim=2).indices  # (B, S, C')
+                k = max_neighbours(gathered)[1]  # (B, S, C')
                 src = torch.gather(nbr, 2, k)  # (B, S, C') the point each channel pools
             ext = torch.gather(per_point, 1, src)  # (B, S, C'), gradient to those points only
             return torch.relu(a * (ext + offset) + c)
@@ -597,7 +708,7 @@ class PointwiseMLP(nn.Sequential):
         w = mods[last].weight.flatten(1) * sign.unsqueeze(1)
         a, c = bn_affine_from_moments(bn, *linear_moments(y, w), sign)
         u = nn.functional.linear(y, w)  # (B, S, K, C'), flipped
-        return torch.relu(a * u.max(dim=2).values + c)  # (B, S, C')
+        return torch.relu(a * pool_neighbours(u) + c)  # (B, S, C')
 
     def _run(self, x: torch.Tensor, start: int) -> torch.Tensor:
         mods = list(self)

@@ -178,10 +178,10 @@ def train_epoch(
         b = _to(batch, device)
         if critic is None:
             dt, dq = net(*model_inputs(net, b))
-            loss, parts = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], lambda_rot)
         else:
             dt, dq, s_hat = net.forward_critic(*model_inputs(net, b), b["scene_dt"])
-            loss, parts = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], lambda_rot)
+        loss, parts = mvp_loss(dt, dq, b["delta_t"], b["delta_q"], lambda_rot)
+        if critic is not None:
             lc = critic_loss(s_hat, b["scene_score"], critic[1])
             loss = loss + critic[0] * lc
             parts = {**parts, "loss": float(loss.detach()), "loss_critic": float(lc.detach())}
@@ -196,31 +196,22 @@ def train_epoch(
 
 
 @torch.no_grad()
-def predict_split(
-    net: MVPNet, loader, device
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(Δt̂, Δq̂, Δt, Δq) over a split in its stored order."""
+def predict_split(net: MVPNet, loader, device, scores: bool = False) -> tuple[np.ndarray, ...]:
+    """(Δt̂, Δq̂, Δt, Δq) over a split in its stored order; with ``scores`` (a ``model.critic``
+    model), also (the critic's scores (N, K), the scene's scores (N, K)) from the same passes."""
     net.eval()
-    out: list[list[np.ndarray]] = [[], [], [], []]
+    out: list[list[np.ndarray]] = [[] for _ in range(6 if scores else 4)]
     for batch in loader:
         b = _to(batch, device)
-        dt, dq = net(*model_inputs(net, b))
-        for lst, v in zip(out, (dt, dq, b["delta_t"], b["delta_q"]), strict=True):
+        if scores:
+            dt, dq, s_hat = net.forward_critic(*model_inputs(net, b), b["scene_dt"])
+            got = (dt, dq, b["delta_t"], b["delta_q"], s_hat, b["scene_score"])
+        else:
+            dt, dq = net(*model_inputs(net, b))
+            got = (dt, dq, b["delta_t"], b["delta_q"])
+        for lst, v in zip(out, got, strict=True):
             lst.append(v.double().cpu().numpy())
-    return tuple(np.concatenate(v) for v in out)  # type: ignore[return-value]
-
-
-@torch.no_grad()
-def critic_choices(net: MVPNet, loader, device) -> tuple[np.ndarray, np.ndarray]:
-    """(the critic's scores (N, K), the scene's scores (N, K)) over a split in stored order."""
-    net.eval()
-    s_hat, s = [], []
-    for batch in loader:
-        b = _to(batch, device)
-        _, _, sh = net.forward_critic(*model_inputs(net, b), b["scene_dt"])
-        s_hat.append(sh.double().cpu().numpy())
-        s.append(b["scene_score"].double().cpu().numpy())
-    return np.concatenate(s_hat), np.concatenate(s)
+    return tuple(np.concatenate(v) for v in out)
 
 
 def critic_metrics(
@@ -244,18 +235,24 @@ def critic_metrics(
     }
 
 
-def test_critic(net: MVPNet, loader, samples_path, scale2: float, device) -> dict[str, float]:
-    """:func:`critic_metrics` over a split (the loader's, in stored order)."""
-    s_hat, s = critic_choices(net, loader, device)
-    split = loader.dataset.split
-    a = read_arrays(samples_path, split, ("scene_dt", "delta_t"))
-    return critic_metrics(s_hat, s, a["scene_dt"].astype(np.float64), a["delta_t"], scale2)
-
-
-def evaluate_split(net: MVPNet, loader, lambda_rot: float, device) -> dict[str, float]:
-    dt_hat, dq_hat, dt, dq = predict_split(net, loader, device)
+def evaluate_split(
+    net: MVPNet,
+    loader,
+    lambda_rot: float,
+    device,
+    critic: tuple[Path | str, float] | None = None,
+) -> dict[str, float]:
+    """Eq. 3's loss and the pose errors over the loader's split; ``critic`` (samples path,
+    scale²) adds :func:`critic_metrics` on the split's stored candidates, from the same
+    forward passes."""
+    dt_hat, dq_hat, dt, dq, *scored = predict_split(net, loader, device, critic is not None)
     loss, _ = mvp_loss(*(torch.from_numpy(v) for v in (dt_hat, dq_hat, dt, dq)), lambda_rot)
-    return {"loss": float(loss), **pose_errors(dt_hat, dq_hat, dt, dq)}
+    metrics = {"loss": float(loss), **pose_errors(dt_hat, dq_hat, dt, dq)}
+    if critic is not None:
+        s_hat, s = scored
+        a = read_arrays(critic[0], loader.dataset.split, ("scene_dt",))
+        metrics |= critic_metrics(s_hat, s, a["scene_dt"].astype(np.float64), dt, critic[1])
+    return metrics
 
 
 def train(
@@ -313,9 +310,13 @@ def train(
         for epoch in bar:
             train_ds.set_epoch(epoch)
             tr = train_epoch(net, train_dl, opt, cfg_train.lambda_rot, device, critic)
-            te = evaluate_split(net, test_dl, cfg_train.lambda_rot, device)
-            if critic is not None:
-                te |= test_critic(net, test_dl, samples_path, critic[1], device)
+            te = evaluate_split(
+                net,
+                test_dl,
+                cfg_train.lambda_rot,
+                device,
+                None if critic is None else (samples_path, critic[1]),
+            )
             for k, v in tr.items():
                 live.log_metric(f"train/{k}", v)
             for k, v in te.items():

@@ -306,14 +306,19 @@ COMPILED_ARGMAX = True
 
 
 @contextlib.contextmanager
-def torch_argmax() -> Iterator[None]:
-    """Take the neighbour argmax with torch's ``max(dim=2)`` (the reference) for the duration."""
-    global COMPILED_ARGMAX
-    before, COMPILED_ARGMAX = COMPILED_ARGMAX, False
+def _reference_path(flag: str) -> Iterator[None]:
+    """The module flag ``flag`` set to False (its reference path) for the duration."""
+    here = globals()
+    before, here[flag] = here[flag], False
     try:
         yield
     finally:
-        COMPILED_ARGMAX = before
+        here[flag] = before
+
+
+def torch_argmax() -> contextlib.AbstractContextManager[None]:
+    """Take the neighbour max with torch's ``max(dim=2)`` (the reference) for the duration."""
+    return _reference_path("COMPILED_ARGMAX")
 
 
 @torch.no_grad()
@@ -482,15 +487,9 @@ def _momentum(bn: nn.modules.batchnorm._BatchNorm) -> float:
 FUSED_TRAINING = True
 
 
-@contextlib.contextmanager
-def plain_batchnorm() -> Iterator[None]:
+def plain_batchnorm() -> contextlib.AbstractContextManager[None]:
     """Train with torch's own BatchNorm over every row (the reference) for the duration."""
-    global FUSED_TRAINING
-    before, FUSED_TRAINING = FUSED_TRAINING, False
-    try:
-        yield
-    finally:
-        FUSED_TRAINING = before
+    return _reference_path("FUSED_TRAINING")
 
 
 def _fusable(bn: nn.Module | None) -> bool:

@@ -343,10 +343,11 @@ def max_neighbours(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     B, S, K, C = x.shape
     if K == 0:
         raise IndexError("max_neighbours: an empty neighbour dimension has no maximum")
-    values = np.empty((B * S, C), dtype=x.numpy().dtype)
+    arr = x.detach().numpy()
+    values = np.empty((B * S, C), dtype=arr.dtype)
     out = np.empty((B * S, C), dtype=np.int64)
     if out.size:
-        rows = np.ascontiguousarray(x.detach().numpy()).reshape(B * S, K, C)
+        rows = np.ascontiguousarray(arr).reshape(B * S, K, C)
         threads = min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS, B * S)
         if threads > 1:
             numba.set_num_threads(threads)

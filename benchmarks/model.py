@@ -16,7 +16,10 @@ Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelCon
   ``train_samples_per_s_torch_max`` the same step with torch's ``max(dim=2)`` over a ball's
   neighbours instead of the compiled one (:func:`~pipeline.model.pointnet2.torch_argmax`, the
   reference: the same weights bit for bit), interleaved too, and ``train_max_compiled_over_torch``
-  their ratio.
+  their ratio; ``train_samples_per_s_torch_grouped_sum`` and
+  ``train_grouped_sum_compiled_over_torch`` the same for the grouped sum's gradient taken by
+  autograd through ``index_select`` (:func:`~pipeline.model.pointnet2.torch_grouped_sum`, the
+  reference, also bit for bit).
 * ``train_flops_over_matmul``: the training step's achieved model FLOP/s ÷ the FLOP/s of a bare
   ``torch.matmul`` loop (float32, ``MATMUL_N``², same threads), measured in this run; how close
   training is to what the machine's BLAS delivers (target >= 0.25).  The model's FLOPs are
@@ -51,7 +54,7 @@ from pipeline.geometry import look_at, matrix_to_quat
 from pipeline.inference import preprocess, trace_for_decisions
 from pipeline.model.loss import mvp_loss
 from pipeline.model.mvpnet import build_model, count_parameters
-from pipeline.model.pointnet2 import plain_batchnorm, torch_argmax
+from pipeline.model.pointnet2 import plain_batchnorm, torch_argmax, torch_grouped_sum
 from pipeline.training import make_optimizer
 
 HALF = np.array([0.025, 0.04, 0.03])  # oracle scene: a box, half extents in metres
@@ -190,6 +193,7 @@ TRAIN_PATHS = {
     "default": contextlib.nullcontext,
     "plain": plain_batchnorm,
     "torch_max": torch_argmax,
+    "torch_grouped_sum": torch_grouped_sum,
 }
 
 
@@ -207,12 +211,13 @@ def train_throughput(params: Params) -> dict[str, float]:
                 for _ in range(TRAIN_BLOCK):
                     step()
                 times[name].append((time.perf_counter() - t0) / TRAIN_BLOCK)
-    fused, plain, torch_max = (statistics.median(times[k]) for k in TRAIN_PATHS)
+    fused, plain, torch_max, torch_gsum = (statistics.median(times[k]) for k in TRAIN_PATHS)
     return {
         "step_s": fused,
         "samples_per_s": B / fused,
         "plain_samples_per_s": B / plain,
         "torch_max_samples_per_s": B / torch_max,
+        "torch_grouped_sum_samples_per_s": B / torch_gsum,
     }
 
 
@@ -306,6 +311,10 @@ def main() -> None:
     result["train_fused_over_plain"] = tp["samples_per_s"] / tp["plain_samples_per_s"]
     result["train_samples_per_s_torch_max"] = tp["torch_max_samples_per_s"]
     result["train_max_compiled_over_torch"] = tp["samples_per_s"] / tp["torch_max_samples_per_s"]
+    result["train_samples_per_s_torch_grouped_sum"] = tp["torch_grouped_sum_samples_per_s"]
+    result["train_grouped_sum_compiled_over_torch"] = (
+        tp["samples_per_s"] / tp["torch_grouped_sum_samples_per_s"]
+    )
     result["train_step_gflop"] = flops / 1e9
     result["train_step_gflop_executed"] = train_flops(params, plain=False) / 1e9
     result["train_gflop_per_s"] = flops / step_s / 1e9

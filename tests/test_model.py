@@ -24,10 +24,12 @@ from pipeline.model.pointnet2 import (
     farthest_point_sample_naive,
     farthest_point_sample_torch,
     gather_points,
+    grouped_sum,
     max_neighbours,
     pool_neighbours,
     shared_mlp,
     torch_argmax,
+    torch_grouped_sum,
 )
 from pipeline.model.resnet import ResNet18, load_backbone
 
@@ -299,9 +301,47 @@ def test_pool_neighbours_has_torch_max_values_and_gradient_bit_for_bit():
     assert torch.equal(y, y_ref) and torch.equal(grad, grad_ref)
 
 
-def test_training_step_is_the_same_with_torch_max():
-    """The compiled max changes no bit of training: three AdamW steps of the default network on
-    a batch of 4 give the same weights and BatchNorm statistics as with torch.max."""
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("dense", [False, True])
+def test_grouped_sum_gradient_is_autograds_bit_for_bit(threads, dtype, dense):
+    """The compiled grouped sum's backward adds in index_add_'s order: with a ball query's
+    padding (one neighbour repeated) and neighbourhoods that overlap, so that many additions
+    meet in one row, its gradient equals autograd's to the last bit, alone (the sum's gradient)
+    and with the gathered tensor's own gradient added, whatever the thread count."""
+    g = torch.Generator().manual_seed(11)
+    B, N, S, K, C = 3, 40, 7, 16, 5
+    x = (torch.randn(B, N, C, generator=g) * 1e3).to(dtype).requires_grad_()
+    nbr = torch.randint(0, 12, (B, S, K), generator=g)  # 12 of 40 points: rows collide
+    nbr[:, :, 9:] = nbr[:, :, :1]
+    w_sum = torch.randn(B, S, C, generator=g).to(dtype) * 1e-3
+    w_all = torch.randn(B, S, K, C, generator=g).to(dtype)
+
+    def grad(f):
+        q, gathered = f(x, nbr)
+        loss = (q * w_sum).sum() + ((gathered * w_all).sum() if dense else 0)
+        return q, torch.autograd.grad(loss, x)[0]
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        q, got = grad(grouped_sum)
+        with torch_grouped_sum():  # the reference: autograd through index_select
+            q_ref, want = grad(grouped_sum)
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(q, q_ref) and got.dtype == dtype
+    assert torch.equal(got, want)
+    # the reference is the plain gather and sum
+    q_plain = gather_points(x, nbr).sum(2)
+    assert torch.equal(q_ref, q_plain)
+
+
+@pytest.mark.parametrize("reference", [torch_argmax, torch_grouped_sum])
+def test_training_step_is_the_same_with_torchs_own_ops(reference):
+    """The compiled kernels change no bit of training: three AdamW steps of the default network
+    on a batch of 4 give the same weights and BatchNorm statistics as with torch's max over the
+    neighbours (``torch_argmax``) or autograd's grouped-sum gradient (``torch_grouped_sum``)."""
     import copy
 
     from pipeline.model.loss import mvp_loss
@@ -327,7 +367,7 @@ def test_training_step_is_the_same_with_torch_max():
         return m.state_dict()
 
     got = train(net)
-    with torch_argmax():
+    with reference():
         want = train(ref)
     for name, t in want.items():
         assert torch.equal(got[name], t), name

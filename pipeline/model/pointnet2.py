@@ -5,8 +5,9 @@ The building blocks (farthest point sampling, ball query, grouping) are shared w
 batched op has a naive loop reference beside it (``*_naive``), and ``tests/test_model.py`` checks
 that they agree, as pytorch3d does for ``sample_farthest_points``.  On a CPU, FPS follows
 fpsample's exact FPS rule and the ball query PointNet++'s, as numba kernels (both index
-computations, never differentiated); so is the training path's max over a ball's neighbours
-(:func:`max_neighbours`), whose gradient is torch's ``max`` backward.
+computations, never differentiated); so are the training path's max over a ball's neighbours
+(:func:`max_neighbours`), whose gradient is torch's ``max`` backward, and the gradient of its
+grouped sum (:func:`grouped_sum`), autograd's to the bit.
 
 Coordinates entering the encoders are centred on the cloud centroid and divided by
 ``POINT_SCALE_M`` (done in :mod:`pipeline.model.mvpnet`), so radii here are in those units.
@@ -415,6 +416,109 @@ def _max_k_parallel(x, values, out, chunks):  # pragma: no cover (compiled)
         _max_k_rows(x, values, out, R * c // chunks, R * (c + 1) // chunks)
 
 
+#: the training path's grouped sum ``Σ_k x[nbr]`` takes its gradient from a numba kernel
+#: (:func:`grouped_sum`; ``False``: autograd's own through ``index_select``, the reference that
+#: tests and ``benchmarks/model.py`` compare it against; see :func:`torch_grouped_sum`)
+COMPILED_GROUPED_SUM = True
+
+
+def torch_grouped_sum() -> contextlib.AbstractContextManager[None]:
+    """Take the grouped sum's gradient through torch's ``index_select`` (the reference) for the
+    duration."""
+    return _reference_path("COMPILED_GROUPED_SUM")
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _add_rows(g, dense, has_dense, nbr, out, start, stop):  # pragma: no cover (compiled)
+    """``out[b, nbr[b, s, k]] += g[b, s] (+ dense[b, s, k])`` for the clouds ``start``..``stop - 1``
+    in (s, k) order, the order in which ``index_add_`` walks its flattened index."""
+    S, K = nbr.shape[1], nbr.shape[2]
+    C = g.shape[2]
+    for b in range(start, stop):
+        for s in range(S):
+            for k in range(K):
+                j = nbr[b, s, k]
+                if has_dense:
+                    for c in range(C):
+                        out[b, j, c] += dense[b, s, k, c] + g[b, s, c]
+                else:
+                    for c in range(C):
+                        out[b, j, c] += g[b, s, c]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _add_rows_parallel(g, dense, has_dense, nbr, out, chunks):  # pragma: no cover (compiled)
+    """:func:`_add_rows` over every cloud in ``chunks`` chunks, one per thread (a cloud's rows
+    are its own, so no two threads add into one)."""
+    B = nbr.shape[0]
+    for c in numba.prange(chunks):
+        _add_rows(g, dense, has_dense, nbr, out, B * c // chunks, B * (c + 1) // chunks)
+
+
+class _GroupedSum(torch.autograd.Function):
+    """(x (B, N, C), nbr (B, S, K)) -> (Σ_k x[nbr] (B, S, C), x[nbr] (B, S, K, C)), computed as
+    :func:`gather_points` and ``sum(2)`` are.  The backward adds each (b, s)'s gradient (plus
+    the gathered tensor's own, where it has one) into the rows its neighbours came from, in
+    ``index_add_``'s order: the bits of autograd's gradient, without the (B, S, K, C) copy that
+    the sum's expanded gradient needs before ``index_select``'s backward can take it."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, nbr: torch.Tensor):
+        gathered = gather_points(x, nbr)
+        ctx.set_materialize_grads(False)
+        ctx.save_for_backward(nbr)
+        ctx.shape = x.shape
+        return gathered.sum(2), gathered
+
+    @staticmethod
+    def backward(ctx, g_sum: torch.Tensor | None, g_gathered: torch.Tensor | None):
+        (nbr,) = ctx.saved_tensors
+        B, N, C = ctx.shape
+        if g_sum is None and g_gathered is None:
+            return None, None
+        like = g_sum if g_sum is not None else g_gathered
+        out = np.zeros((B, N, C), dtype=like.detach().numpy().dtype)
+        S, K = nbr.shape[1], nbr.shape[2]
+        g = (
+            np.ascontiguousarray(g_sum.detach().numpy())
+            if g_sum is not None
+            else np.zeros(
+                (B, S, C), dtype=out.dtype
+            )  # +0.0: the rows start at +0.0, so no bit moves
+        )
+        has_dense = g_gathered is not None
+        dense = (
+            np.ascontiguousarray(g_gathered.detach().numpy())
+            if has_dense
+            else np.empty((0, 0, 0, 0), dtype=out.dtype)
+        )
+        idx = np.ascontiguousarray(nbr.numpy())
+        threads = min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS, B)
+        if out.size and S * K:
+            if threads > 1:
+                numba.set_num_threads(threads)
+                _add_rows_parallel(g, dense, has_dense, idx, out, threads)
+            else:
+                _add_rows(g, dense, has_dense, idx, out, 0, B)
+        return torch.from_numpy(out), None
+
+
+def grouped_sum(x: torch.Tensor, nbr: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(gather_points(x, nbr).sum(2), gather_points(x, nbr))`` for x (B, N, C) and nbr
+    (B, S, K) int64: the same values, and on a CPU the same gradient bit for bit, by
+    :class:`_GroupedSum`'s kernel (about 4x faster than autograd's copy and ``index_add_``)."""
+    if (
+        x.device.type != "cpu"
+        or not COMPILED_GROUPED_SUM
+        or x.dtype not in (torch.float32, torch.float64)
+        or not torch.is_grad_enabled()
+        or not x.requires_grad
+    ):
+        gathered = gather_points(x, nbr)
+        return gathered.sum(2), gathered
+    return _GroupedSum.apply(x, nbr)
+
+
 def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x: (B, N, C), idx: (B, ...) int64 -> (B, ..., C).
 
@@ -578,8 +682,7 @@ def grouped_moments(
     B, N, _ = per_point.shape
     K = nbr.shape[-1]
     rows = nbr.numel()
-    gathered = gather_points(per_point, nbr)  # (B, S, K, C')
-    q = gathered.sum(2)  # (B, S, C')
+    q, gathered = grouped_sum(per_point, nbr)  # (B, S, C'), (B, S, K, C')
     flat = nbr.reshape(B, -1) + N * torch.arange(B, device=nbr.device).unsqueeze(1)
     counts = torch.bincount(flat.reshape(-1), minlength=B * N).view(B, N, 1)
     f64 = torch.float64

@@ -175,7 +175,9 @@ def get_quality(name: str) -> QualityFn:
     )
 
 
-def mean_quality(fn: QualityFn, view: StoredView, rng: np.random.Generator, cfg: ScoringConfig):
+def mean_quality(
+    fn: QualityFn, view: StoredView, rng: np.random.Generator, cfg: ScoringConfig
+) -> float:
     """A view's quality: the mean over ``cfg.repeats`` of ``fn``'s checked scores; 0 for a view
     in which the object is unseen (no points), without calling ``fn``."""
     if len(view.obj_points) == 0:

@@ -19,9 +19,11 @@ Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelCon
   their ratio; ``train_samples_per_s_torch_grouped_sum`` and
   ``train_grouped_sum_compiled_over_torch`` the same for the grouped sum's gradient taken by
   autograd through ``index_select`` (:func:`~pipeline.model.pointnet2.torch_grouped_sum`, the
-  reference, also bit for bit).
+  reference, also bit for bit).  The paths are timed in paired rounds, a block of steps of each
+  per round (:func:`train_throughput`), and each ratio is the median of its rounds' ratios: the
+  host's drift, which moves a whole round, cancels.
 * ``train_flops_over_matmul``: the training step's achieved model FLOP/s ÷ the FLOP/s of a bare
-  ``torch.matmul`` loop (float32, ``MATMUL_N``², same threads), measured in this run; how close
+  ``torch.matmul`` loop (float32, ``MATMUL_N``², same threads), timed in the same rounds; how close
   training is to what the machine's BLAS delivers (target >= 0.25).  The model's FLOPs are
   counted once with ``torch.utils.flop_counter.FlopCounterMode`` (matmuls, convolutions and
   attention, forward and backward) on the plain-BatchNorm step, as MFU counts a model's FLOPs
@@ -58,10 +60,11 @@ from pipeline.model.pointnet2 import plain_batchnorm, torch_argmax, torch_groupe
 from pipeline.training import make_optimizer
 
 HALF = np.array([0.025, 0.04, 0.03])  # oracle scene: a box, half extents in metres
-TRAIN_ROUNDS = 7  # alternating blocks of each TRAIN_PATHS entry
-TRAIN_BLOCK = 3
+TRAIN_ROUNDS = 10  # paired rounds: a block of each TRAIN_PATHS entry and a matmul loop
+TRAIN_BLOCK = 2  # timed steps per path and round, after one untimed
 MATMUL_N = 512  # the bare loop's square matmul (float32)
 MATMUL_REPS = 40
+MATMUL_ROUND_REPS = 10  # the matmul loop inside each training round (about 30 ms)
 DECISIONS = 10
 
 
@@ -198,26 +201,49 @@ TRAIN_PATHS = {
 
 
 def train_throughput(params: Params) -> dict[str, float]:
-    """Seconds per step on each of ``TRAIN_PATHS``: blocks of ``TRAIN_BLOCK`` steps, alternating,
-    ``TRAIN_ROUNDS`` of each (after a warm-up step), the median block; alternating keeps a busy
-    machine's drift out of the ratios."""
+    """The training step on each of ``TRAIN_PATHS``, and the bare matmul, timed in paired rounds.
+
+    Each of ``TRAIN_ROUNDS`` rounds runs every path (in ``TRAIN_PATHS`` order on even rounds,
+    reversed on odd ones, so no path always follows another) as one untimed step, which absorbs
+    the switch from the other path's tensors, then ``TRAIN_BLOCK`` timed ones, and times one
+    ``MATMUL_ROUND_REPS`` matmul loop.  A busy host's drift moves a whole round together, so
+    every ratio is the median of its per-round ratios: ``*_over_*`` for the paths, and
+    ``steps_per_matmul_flop`` (the default's steps per second ÷ the matmul's FLOP/s; times the
+    step's counted FLOPs, ``train_flops_over_matmul``).  Step times and samples/s are medians
+    over the rounds."""
     step, B = train_setup(params)
-    times: dict[str, list[float]] = {k: [] for k in TRAIN_PATHS}
-    for _ in range(TRAIN_ROUNDS):
-        for name, path in TRAIN_PATHS.items():
-            with path():
-                step()  # warm-up of this path
+    names = list(TRAIN_PATHS)
+    times: dict[str, list[float]] = {k: [] for k in names}
+    matmul: list[float] = []
+    for r in range(TRAIN_ROUNDS):
+        for name in names if r % 2 == 0 else names[::-1]:
+            with TRAIN_PATHS[name]():
+                step()  # untimed: the first step after another path's
                 t0 = time.perf_counter()
                 for _ in range(TRAIN_BLOCK):
                     step()
                 times[name].append((time.perf_counter() - t0) / TRAIN_BLOCK)
-    fused, plain, torch_max, torch_gsum = (statistics.median(times[k]) for k in TRAIN_PATHS)
+        matmul.append(matmul_flops_per_s(reps=MATMUL_ROUND_REPS, blocks=1))
+    median = statistics.median
+
+    def over(ref: str) -> float:  # the default's speed over ref's, per round
+        return median(a / b for a, b in zip(times[ref], times["default"], strict=True))
+
+    step_s = median(times["default"])
     return {
-        "step_s": fused,
-        "samples_per_s": B / fused,
-        "plain_samples_per_s": B / plain,
-        "torch_max_samples_per_s": B / torch_max,
-        "torch_grouped_sum_samples_per_s": B / torch_gsum,
+        "step_s": step_s,
+        "samples_per_s": B / step_s,
+        "plain_samples_per_s": B / median(times["plain"]),
+        "torch_max_samples_per_s": B / median(times["torch_max"]),
+        "torch_grouped_sum_samples_per_s": B / median(times["torch_grouped_sum"]),
+        "fused_over_plain": over("plain"),
+        "max_compiled_over_torch": over("torch_max"),
+        "grouped_sum_compiled_over_torch": over("torch_grouped_sum"),
+        "matmul_flop_per_s": median(matmul),
+        # per round: (1 / step_s) / matmul FLOP/s; times the step's FLOPs = flops_over_matmul
+        "steps_per_matmul_flop": median(
+            1 / (t * m) for t, m in zip(times["default"], matmul, strict=True)
+        ),
     }
 
 
@@ -235,19 +261,20 @@ def train_flops(params: Params, plain: bool) -> int:
     return int(counter.get_total_flops())
 
 
-def matmul_flops_per_s() -> float:
-    """FLOP/s of a bare float32 ``torch.matmul`` loop (median of three timed blocks)."""
+def matmul_flops_per_s(reps: int = MATMUL_REPS, blocks: int = 3) -> float:
+    """FLOP/s of a bare float32 ``torch.matmul`` loop of ``reps`` products (median of
+    ``blocks`` timed blocks)."""
     g = torch.Generator().manual_seed(0)
     a = torch.randn(MATMUL_N, MATMUL_N, generator=g)
     b = torch.randn(MATMUL_N, MATMUL_N, generator=g)
     out = torch.empty(MATMUL_N, MATMUL_N)
     torch.matmul(a, b, out=out)
     rates = []
-    for _ in range(3):
+    for _ in range(blocks):
         t0 = time.perf_counter()
-        for _ in range(MATMUL_REPS):
+        for _ in range(reps):
             torch.matmul(a, b, out=out)
-        rates.append(2 * MATMUL_N**3 * MATMUL_REPS / (time.perf_counter() - t0))
+        rates.append(2 * MATMUL_N**3 * reps / (time.perf_counter() - t0))
     return statistics.median(rates)
 
 
@@ -305,22 +332,19 @@ def main() -> None:
     tp = train_throughput(params)
     step_s = tp["step_s"]
     flops = train_flops(params, plain=True)
-    mm = matmul_flops_per_s()
     result["train_samples_per_s"] = tp["samples_per_s"]
     result["train_samples_per_s_plain_bn"] = tp["plain_samples_per_s"]
-    result["train_fused_over_plain"] = tp["samples_per_s"] / tp["plain_samples_per_s"]
+    result["train_fused_over_plain"] = tp["fused_over_plain"]
     result["train_samples_per_s_torch_max"] = tp["torch_max_samples_per_s"]
-    result["train_max_compiled_over_torch"] = tp["samples_per_s"] / tp["torch_max_samples_per_s"]
+    result["train_max_compiled_over_torch"] = tp["max_compiled_over_torch"]
     result["train_samples_per_s_torch_grouped_sum"] = tp["torch_grouped_sum_samples_per_s"]
-    result["train_grouped_sum_compiled_over_torch"] = (
-        tp["samples_per_s"] / tp["torch_grouped_sum_samples_per_s"]
-    )
+    result["train_grouped_sum_compiled_over_torch"] = tp["grouped_sum_compiled_over_torch"]
     result["train_step_gflop"] = flops / 1e9
     result["train_step_gflop_executed"] = train_flops(params, plain=False) / 1e9
     result["train_gflop_per_s"] = flops / step_s / 1e9
-    result["matmul_gflop_per_s"] = mm / 1e9
+    result["matmul_gflop_per_s"] = tp["matmul_flop_per_s"] / 1e9
     result["train_top_ops"] = train_top_ops(params)
-    result["train_flops_over_matmul"] = flops / step_s / mm
+    result["train_flops_over_matmul"] = flops * tp["steps_per_matmul_flop"]
     bench.emit(result)
 
 

@@ -303,12 +303,13 @@ def test_pool_neighbours_has_torch_max_values_and_gradient_bit_for_bit():
 
 @pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("dense", [False, True])
-def test_grouped_sum_gradient_is_autograds_bit_for_bit(threads, dtype, dense):
+@pytest.mark.parametrize("uses", ["sum", "both", "gathered"])
+def test_grouped_sum_gradient_is_autograds_bit_for_bit(threads, dtype, uses):
     """The compiled grouped sum's backward adds in index_add_'s order: with a ball query's
     padding (one neighbour repeated) and neighbourhoods that overlap, so that many additions
-    meet in one row, its gradient equals autograd's to the last bit, alone (the sum's gradient)
-    and with the gathered tensor's own gradient added, whatever the thread count."""
+    meet in one row, its gradient equals autograd's to the last bit: the sum's gradient alone,
+    with the gathered tensor's own added, or the gathered tensor's alone, whatever the thread
+    count."""
     g = torch.Generator().manual_seed(11)
     B, N, S, K, C = 3, 40, 7, 16, 5
     x = (torch.randn(B, N, C, generator=g) * 1e3).to(dtype).requires_grad_()
@@ -319,7 +320,8 @@ def test_grouped_sum_gradient_is_autograds_bit_for_bit(threads, dtype, dense):
 
     def grad(f):
         q, gathered = f(x, nbr)
-        loss = (q * w_sum).sum() + ((gathered * w_all).sum() if dense else 0)
+        loss = (q * w_sum).sum() if uses != "gathered" else 0
+        loss = loss + ((gathered * w_all).sum() if uses != "sum" else 0)
         return q, torch.autograd.grad(loss, x)[0]
 
     before = torch.get_num_threads()

@@ -472,35 +472,28 @@ class _GroupedSum(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_sum: torch.Tensor | None, g_gathered: torch.Tensor | None):
-        (nbr,) = ctx.saved_tensors
-        B, N, C = ctx.shape
         if g_sum is None and g_gathered is None:
             return None, None
-        like = g_sum if g_sum is not None else g_gathered
-        out = np.zeros((B, N, C), dtype=like.detach().numpy().dtype)
+        (nbr,) = ctx.saved_tensors
+        B, N, C = ctx.shape
         S, K = nbr.shape[1], nbr.shape[2]
-        g = (
-            np.ascontiguousarray(g_sum.detach().numpy())
-            if g_sum is not None
-            else np.zeros(
-                (B, S, C), dtype=out.dtype
-            )  # +0.0: the rows start at +0.0, so no bit moves
-        )
+        dtype = (g_sum if g_sum is not None else g_gathered).dtype
+        grad = torch.zeros(B, N, C, dtype=dtype)
+        # an unused sum adds +0.0, which moves no bit of rows that start at +0.0
+        g = torch.zeros(B, S, C, dtype=dtype) if g_sum is None else g_sum.detach().contiguous()
         has_dense = g_gathered is not None
         dense = (
-            np.ascontiguousarray(g_gathered.detach().numpy())
-            if has_dense
-            else np.empty((0, 0, 0, 0), dtype=out.dtype)
+            g_gathered.detach().contiguous() if has_dense else torch.empty(0, 0, 0, 0, dtype=dtype)
         )
-        idx = np.ascontiguousarray(nbr.numpy())
+        args = (g.numpy(), dense.numpy(), has_dense, nbr.contiguous().numpy(), grad.numpy())
         threads = min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS, B)
-        if out.size and S * K:
+        if grad.numel() and S * K:
             if threads > 1:
                 numba.set_num_threads(threads)
-                _add_rows_parallel(g, dense, has_dense, idx, out, threads)
+                _add_rows_parallel(*args, threads)
             else:
-                _add_rows(g, dense, has_dense, idx, out, 0, B)
-        return torch.from_numpy(out), None
+                _add_rows(*args, 0, B)
+        return grad, None
 
 
 def grouped_sum(x: torch.Tensor, nbr: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

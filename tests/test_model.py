@@ -317,6 +317,7 @@ def test_grouped_sum_gradient_is_autograds_bit_for_bit(threads, dtype, uses):
     nbr[:, :, 9:] = nbr[:, :, :1]
     w_sum = torch.randn(B, S, C, generator=g).to(dtype) * 1e-3
     w_all = torch.randn(B, S, K, C, generator=g).to(dtype)
+    w_all = w_all * 10 ** (3 * torch.randn(B, S, K, C, generator=g).to(dtype))  # many scales
 
     def grad(f):
         q, gathered = f(x, nbr)

@@ -11,6 +11,8 @@ script measures which wins on the committed render and scores:
 - ``best``: the arg-max of one repeat's scores (today's label);
 - ``smooth_<s>``: the arg-max after a Gaussian kernel over the angle between view directions
   from the object (standard deviation ``s`` degrees);
+- ``best_of_<n>``: the arg-max among the first ``n`` candidates only (``--counts``: would
+  more candidates than the render's find better views?);
 - ``other_best``: the held-out repeat's own maximum (no estimator reaches it);
 - ``mean``: the held-out repeat's mean over the views (a random view).
 
@@ -37,10 +39,16 @@ def view_angles(positions: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(u @ u.T, -1.0, 1.0)))
 
 
-def held_out(positions: np.ndarray, raw: np.ndarray, sigmas_deg: list[float]) -> dict[str, float]:
+def held_out(
+    positions: np.ndarray,
+    raw: np.ndarray,
+    sigmas_deg: list[float],
+    counts: tuple[int, ...] = (),
+) -> dict[str, float]:
     """One object's held-out scores, averaged over every ordered pair of repeats.
 
-    positions: (K, 3) object frame; raw: (K, R) scores of R >= 2 independent repeats."""
+    positions: (K, 3) object frame; raw: (K, R) scores of R >= 2 independent repeats;
+    counts: candidate counts n < K for ``best_of_<n>``."""
     raw = np.asarray(raw, dtype=np.float64)
     if raw.ndim != 2 or raw.shape[1] < 2 or raw.shape[0] != len(positions):
         raise ValueError(f"need (K, R >= 2) repeat scores for K={len(positions)}, got {raw.shape}")
@@ -48,6 +56,8 @@ def held_out(positions: np.ndarray, raw: np.ndarray, sigmas_deg: list[float]) ->
     kernels = {s: np.exp(-0.5 * (ang / s) ** 2) for s in sigmas_deg}
     out: dict[str, list[float]] = {"best": [], "other_best": [], "mean": []}
     out.update({f"smooth_{s:g}": [] for s in sigmas_deg})
+    counts = tuple(c for c in counts if 0 < c < len(raw))
+    out.update({f"best_of_{c}": [] for c in counts})
     n = raw.shape[1]
     for a in range(n):
         for b in range(n):
@@ -57,6 +67,8 @@ def held_out(positions: np.ndarray, raw: np.ndarray, sigmas_deg: list[float]) ->
             out["best"].append(judge[int(np.argmax(chosen))])
             for s, w in kernels.items():
                 out[f"smooth_{s:g}"].append(judge[int(np.argmax(w @ chosen / w.sum(1)))])
+            for c in counts:
+                out[f"best_of_{c}"].append(judge[int(np.argmax(chosen[:c]))])
             out["other_best"].append(judge.max())
             out["mean"].append(judge.mean())
     return {k: float(np.mean(v)) for k, v in out.items()}
@@ -64,7 +76,8 @@ def held_out(positions: np.ndarray, raw: np.ndarray, sigmas_deg: list[float]) ->
 
 def summarise(rows: list[dict[str, float]], groups: list[str]) -> dict:
     """Per group (and ``all``): each estimator's mean held-out score over objects, and each
-    ``smooth_<s> - best`` difference with its paired 95 % interval over objects."""
+    ``smooth_<s> - best`` and ``best - best_of_<n>`` difference with its paired 95 % interval
+    over objects."""
     keys = list(rows[0])
     g = np.asarray(groups)
     summary: dict = {}
@@ -75,9 +88,13 @@ def summarise(rows: list[dict[str, float]], groups: list[str]) -> dict:
         res.update({k: round(float(v.mean()), 4) for k, v in table.items()})
         for k in keys:
             if k.startswith("smooth_"):
-                d = table[k] - table["best"]
-                half = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
-                res[f"{k}_minus_best"] = [round(float(d.mean() + x), 4) for x in (-half, 0, half)]
+                diff, d = f"{k}_minus_best", table[k] - table["best"]
+            elif k.startswith("best_of_"):
+                diff, d = f"best_minus_{k}", table["best"] - table[k]
+            else:
+                continue
+            half = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+            res[diff] = [round(float(d.mean() + x), 4) for x in (-half, 0, half)]
         summary[name] = res
     return summary
 
@@ -87,12 +104,14 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--views", type=Path, default=Path("data/views"), help="mvp render's output")
     ap.add_argument("--scores", type=Path, default=Path("data/scores"), help="mvp score's output")
     ap.add_argument("--sigmas", default="6,10,15", help="kernel widths in degrees, comma-separated")
+    ap.add_argument("--counts", default="16,32,64", help="candidate counts for best_of_<n>")
     args = ap.parse_args(argv)
     import zarr
 
     from pipeline.optimum import positions_in_object
 
     sigmas = [float(s) for s in args.sigmas.split(",") if s.strip()]
+    counts = tuple(int(c) for c in args.counts.split(",") if c.strip())
     rows, groups = [], []
     for d in sorted(p for p in args.views.iterdir() if p.is_dir()):
         view = zarr.open_group(str(d), mode="r")
@@ -108,7 +127,7 @@ def main(argv: list[str] | None = None) -> dict:
             yaw = view["view_yaw"][:]
             n = int(np.sum(yaw == yaw[0]))
         pos = positions_in_object(cams[:n], np.asarray(view.attrs["obj_pose"]))
-        rows.append(held_out(pos, raw[:n], sigmas))
+        rows.append(held_out(pos, raw[:n], sigmas, counts))
         groups.append(str(view.attrs["group"]))
     if not rows:
         raise SystemExit(f"{args.views}: no rendered objects")

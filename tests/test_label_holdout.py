@@ -32,8 +32,9 @@ def test_without_noise_the_best_view_is_the_held_out_maximum():
     rng = np.random.default_rng(0)
     pos = _cap(128, rng)
     q = _bump(pos, pos[7], 25.0)
-    r = label_holdout.held_out(pos, np.stack([q, q, q], axis=1), [6.0, 15.0])
+    r = label_holdout.held_out(pos, np.stack([q, q, q], axis=1), [6.0, 15.0], (4, 64))
     assert r["best"] == r["other_best"] == q.max()
+    assert r["best_of_4"] == q[:4].max() and r["best_of_64"] == q[:64].max()
     assert r["smooth_6"] <= r["best"] and r["smooth_15"] <= r["best"]
     assert r["mean"] == pytest.approx(q.mean())
 
@@ -73,8 +74,11 @@ def test_the_script_reads_the_render_and_score_outputs(tmp_path, capsys):
         q = _bump(pos, pos[3], 20.0)
         s = zarr.open_group(str(scores / f"obj{i}"), mode="w")
         s.create_array("raw", data=np.stack([q, q], axis=1))
-    out = label_holdout.main(["--views", str(views), "--scores", str(scores), "--sigmas", "8"])
+    out = label_holdout.main(
+        ["--views", str(views), "--scores", str(scores), "--sigmas", "8", "--counts", "2"]
+    )
     assert out["all"]["objects"] == 3 and out["similar"]["objects"] == 2
     assert out["novel"]["best"] == out["novel"]["other_best"] == pytest.approx(1.0)
     assert out["all"]["smooth_8_minus_best"][1] <= 0.0
+    assert out["all"]["best_minus_best_of_2"][1] >= 0.0  # the peak is candidate 3
     assert '"novel"' in capsys.readouterr().out

@@ -22,6 +22,9 @@ Run from the repo root: ``python benchmarks/model.py``.  CPU, default ``ModelCon
   reference, also bit for bit).  The paths are timed in paired rounds, a block of steps of each
   per round (:func:`train_throughput`), and each ratio is the median of its rounds' ratios: the
   host's drift, which moves a whole round, cancels.
+* ``train_batch_over_default``: samples/s of the same step at batch ``BATCH_ALT`` over
+  batch ``train.batch_size``, in paired rounds of their own (:func:`batch_throughput`): whether a
+  larger batch would buy more sample passes per second on this machine.
 * ``train_flops_over_matmul``: the training step's achieved model FLOP/s ÷ the FLOP/s of a bare
   ``torch.matmul`` loop (float32, ``MATMUL_N``², same threads), timed in the same rounds; how close
   training is to what the machine's BLAS delivers (target >= 0.25).  The model's FLOPs are
@@ -65,6 +68,8 @@ TRAIN_BLOCK = 2  # timed steps per path and round, after one untimed
 MATMUL_N = 512  # the bare loop's square matmul (float32)
 MATMUL_REPS = 40
 MATMUL_ROUND_REPS = 10  # the matmul loop inside each training round (about 30 ms)
+BATCH_ALT = 64  # the batch size timed against train.batch_size (train_batch_over_default)
+BATCH_ROUNDS = 8
 DECISIONS = 10
 
 
@@ -247,6 +252,33 @@ def train_throughput(params: Params) -> dict[str, float]:
     }
 
 
+def batch_throughput(params: Params, alt: int = BATCH_ALT) -> dict[str, float]:
+    """The default step at ``train.batch_size`` and at ``alt``, in ``BATCH_ROUNDS`` paired rounds
+    (order alternating; an untimed step, then about 64 samples' worth of timed steps each).
+    Returns samples/s at ``alt`` and the median per-round ratio of samples/s, alt over default."""
+    steps = {}
+    for b in (params.train.batch_size, alt):
+        cfg = params.model_copy(update={"train": params.train.model_copy(update={"batch_size": b})})
+        steps[b] = train_setup(cfg)[0]
+    rates: dict[int, list[float]] = {b: [] for b in steps}
+    order = list(steps)
+    for r in range(BATCH_ROUNDS):
+        for b in order if r % 2 == 0 else order[::-1]:
+            steps[b]()  # untimed
+            n = max(1, round(64 / b))
+            t0 = time.perf_counter()
+            for _ in range(n):
+                steps[b]()
+            rates[b].append(n * b / (time.perf_counter() - t0))
+    base = params.train.batch_size
+    return {
+        "alt_samples_per_s": statistics.median(rates[alt]),
+        "alt_over_default": statistics.median(
+            a / d for a, d in zip(rates[alt], rates[base], strict=True)
+        ),
+    }
+
+
 def train_flops(params: Params, plain: bool) -> int:
     """FLOPs of one training step (forward + backward; AdamW's elementwise work is not counted);
     ``plain``: with plain BatchNorm (the model's FLOPs)."""
@@ -343,6 +375,10 @@ def main() -> None:
     result["train_step_gflop_executed"] = train_flops(params, plain=False) / 1e9
     result["train_gflop_per_s"] = flops / step_s / 1e9
     result["matmul_gflop_per_s"] = tp["matmul_flop_per_s"] / 1e9
+    bt = batch_throughput(params)
+    result["train_batch_alt"] = BATCH_ALT
+    result["train_samples_per_s_batch_alt"] = bt["alt_samples_per_s"]
+    result["train_batch_over_default"] = bt["alt_over_default"]
     result["train_top_ops"] = train_top_ops(params)
     result["train_flops_over_matmul"] = flops * tp["steps_per_matmul_flop"]
     bench.emit(result)

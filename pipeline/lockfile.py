@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import re
 import sys
+import sysconfig
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -55,9 +56,23 @@ def read_locks(paths: list[Path]) -> dict[str, str]:
     return pins
 
 
+def site_dirs() -> list[str]:
+    """The interpreter's install directories (its environment's site-packages), where pip puts
+    what it installs from the lock."""
+    paths = sysconfig.get_paths()
+    return sorted({paths["purelib"], paths["platlib"]})
+
+
 def installed() -> dict[str, str]:
-    """{normalised name: version} of every distribution importlib.metadata sees."""
-    return {normalise(d.metadata["Name"]): d.version for d in metadata.distributions()}
+    """{normalised name: version} of every distribution installed in the interpreter's
+    environment (:func:`site_dirs`).  Not every one on ``sys.path``: importing setuptools puts
+    its ``setuptools/_vendor`` there, whose private copies of importlib-metadata, packaging,
+    zipp and others would read as drifted or extra packages (an inductor compile imports
+    setuptools, so a test run that compiled once reported a drift that was not there)."""
+    found: dict[str, str] = {}
+    for d in metadata.distributions(path=site_dirs()):
+        found.setdefault(normalise(d.metadata["Name"]), d.version)  # the first on the path wins
+    return found
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,21 @@ def test_installed_versions_equal_the_lock():
     )
 
 
+def test_copies_vendored_onto_sys_path_are_not_installed(tmp_path, monkeypatch):
+    """Importing setuptools puts ``setuptools/_vendor`` on sys.path, with its own older copies
+    of packaging, zipp and others: the installed environment is the site-packages' only."""
+    vendor = tmp_path / "_vendor"
+    for name, version in (("packaging", "0.0.1"), ("zz-vendored-only", "1.0")):
+        info = vendor / f"{name.replace('-', '_')}-{version}.dist-info"
+        info.mkdir(parents=True)
+        (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n")
+    before = lockfile.installed()
+    monkeypatch.syspath_prepend(str(vendor))
+    after = lockfile.installed()
+    assert after == before
+    assert "zz-vendored-only" not in after and after["packaging"] != "0.0.1"
+
+
 def test_the_cgn_lock_adds_to_the_main_lock_and_pins_the_extra():
     main, cgn = lockfile.blocks(LOCK.read_text()), lockfile.blocks(CGN_LOCK.read_text())
     assert cgn and not set(cgn) & set(main), "requirements-cgn.lock repeats main-lock packages"

@@ -21,9 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from committed_figure import cli, save_png  # noqa: E402
 
 from pipeline.errors import MvpError  # noqa: E402
-from pipeline.io import atomic_file  # noqa: E402
 from pipeline.metrics import paired_runs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,24 +129,11 @@ def plot(rows: list[tuple[Run, dict]], out: Path) -> None:
     axes[1].legend(handles=handles, loc="lower right", fontsize=8)
     fig.suptitle("More training samples: test error and the relook's gain (paired 95 % intervals)")
     fig.tight_layout()
-    try:
-        with atomic_file(out) as tmp:  # the temporary's name has no .png: say the format
-            fig.savefig(tmp, dpi=110, format="png")
-    finally:
-        plt.close(fig)
+    save_png(fig, out)
 
 
 def main(argv: list[str] | None = None) -> None:
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, default=None, help="write the figure here (PNG)")
-    args = ap.parse_args(argv)
-    rows = [(r, load(r)) for r in RUNS]
-    print(table(rows))
-    if args.out is not None:
-        plot(rows, args.out)
-        print(f"-> {args.out}")
+    cli(__doc__, lambda: [(r, load(r)) for r in RUNS], table, plot, argv)
 
 
 if __name__ == "__main__":

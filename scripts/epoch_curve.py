@@ -55,6 +55,9 @@ RECIPES = (
            "metrics/bestview6k/train_s0.json", "metrics/bestview6k/results_s0.json"),
     Recipe("8 epochs, 512 points, 64² mask", "metrics/small8/test_trans_err_cm.tsv",
            "metrics/small8/train.json", "metrics/small8/results.json"),
+    Recipe("8 epochs, 512 points, 64² mask, train.seed 1",
+           "metrics/small8/test_trans_err_cm_s1.tsv", "metrics/small8/train_s1.json",
+           "metrics/small8/results_s1.json"),
 )  # fmt: skip
 
 GROUPS = ("similar", "novel")

@@ -43,6 +43,7 @@ def test_the_committed_runs_give_the_docs_figures():
     assert "+10.1 [+6.8, +13.4]" in text and "+3.4 [-0.2, +7.0]" in text  # − initial
     assert "-1.5 [-4.4, +1.5]" in text and "-1.6 [-5.1, +1.8]" in text  # − the default
     assert "| +0.3 % |" in text  # the smaller inputs' last epoch: flat
+    assert "| -8.3 % |" in text  # ... on their first training seed only
     assert "(itself)" in text  # the default is not paired with itself
 
 

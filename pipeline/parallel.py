@@ -37,6 +37,28 @@ MALLOC_ENV = {
 }
 
 
+#: what a local worker logs, with a traceback, when its periodic heartbeat races the cluster's
+#: close at the end of a map (dask/distributed issues 7105 and 9032; 2 of 4 ``mvp results`` runs
+#: in session 32 printed it after succeeding).  That scheduler lives in this process and is
+#: closing, so the message tells a user nothing; a task's real failure reaches the caller through
+#: its future (docs/architecture.md, "Parallel maps").
+HEARTBEAT_AT_CLOSE = "Failed to communicate with scheduler during heartbeat"
+
+
+class _DropHeartbeatAtClose(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith(HEARTBEAT_AT_CLOSE)
+
+
+def quiet_heartbeat_at_close() -> bool:
+    """Drop :data:`HEARTBEAT_AT_CLOSE` from this process's ``distributed.worker`` log (run on each
+    local worker; idempotent).  Returns whether the filter is in place."""
+    log = logging.getLogger("distributed.worker")
+    if not any(isinstance(f, _DropHeartbeatAtClose) for f in log.filters):
+        log.addFilter(_DropHeartbeatAtClose())
+    return True
+
+
 def set_worker_env() -> None:
     """Set the per-process environment (idempotent; call before importing mujoco)."""
     for k, v in WORKER_ENV.items():
@@ -89,6 +111,8 @@ def map_items(
         client = Client(compute.scheduler)
     try:
         client.run(set_worker_env)
+        if cluster is not None:  # a tcp:// cluster's logs are its owner's
+            client.run(quiet_heartbeat_at_close)
         futures = client.map(fn, items, pure=False, retries=1)
         index = {f.key: i for i, f in enumerate(futures)}
         results: list[Any] = [None] * len(items)

@@ -25,3 +25,42 @@ def test_local_workers_start_with_the_worker_and_malloc_environment():
 def test_synchronous_runs_in_process_in_order():
     got = map_items(_env_and_pid, ["MUJOCO_GL"] * 3, ComputeConfig(scheduler="synchronous"))
     assert got == [("egl", os.getpid())] * 3
+
+
+def _worker_log_filters() -> list[str]:
+    import logging
+
+    return [type(f).__name__ for f in logging.getLogger("distributed.worker").filters]
+
+
+def test_local_workers_drop_the_heartbeat_that_races_the_close():
+    """The one record dask logs when a worker's heartbeat meets the closing scheduler."""
+    got = map_items(
+        lambda _: _worker_log_filters(),
+        [0, 1],
+        ComputeConfig(scheduler="local", workers=2),
+        progress=False,
+    )
+    assert all("_DropHeartbeatAtClose" in names for names in got)
+
+
+def test_the_close_filter_drops_only_the_heartbeat_message(caplog):
+    import logging
+
+    from pipeline.parallel import HEARTBEAT_AT_CLOSE, quiet_heartbeat_at_close
+
+    log = logging.getLogger("distributed.worker")
+    before = list(log.filters)
+    try:
+        assert quiet_heartbeat_at_close() and quiet_heartbeat_at_close()  # idempotent
+        assert len(log.filters) == len(before) + 1
+        with caplog.at_level(logging.INFO, logger="distributed.worker"):
+            log.error(HEARTBEAT_AT_CLOSE + ".")
+            log.error("Unexpected exception during heartbeat. Closing worker.")
+            log.warning("Compute Failed")
+        assert [r.getMessage() for r in caplog.records] == [
+            "Unexpected exception during heartbeat. Closing worker.",
+            "Compute Failed",
+        ]
+    finally:
+        log.filters[:] = before

@@ -1,7 +1,7 @@
 """Test error and the relook's SR-5 gain against the number of training samples (issue 15, item 4).
 
 Reads committed runs of the best-view default recipe (world frame, ``train.lambda_rot: 0.1``) at
-2700, 5400 and 9900 training samples: each run's ``mvp train`` metrics (the test translation
+2700, 5400 and 9900 training samples, and one of it on smaller inputs (512 points, a 64² mask): each run's ``mvp train`` metrics (the test translation
 error, on that store's own test split) and its ``mvp results`` metrics (MVPNet − initial, SR-5,
 paired bootstrap over its own trials, antipodal detector). Prints the table and draws the
 figure::
@@ -38,6 +38,7 @@ class Run:
     results: str  # mvp results --metrics (initial and optimized at least)
     epochs: int
     machine: str  # "epyc" | "xeon"
+    small: bool = False  # samples.n_points 512 and samples.mask_size 64 (the default: 1024, 96)
 
 
 #: the committed best-view runs (README, "Grasping at power"; docs/results.md, "6000 samples ...")
@@ -53,6 +54,10 @@ RUNS = (
         5, "epyc"),
     Run("11k, 5 epochs (session 25)", "metrics/default11k/train.json",
         "metrics/default11k/results.json", 5, "epyc"),
+    Run("11k, 8 epochs, 512 points, 64² mask (session 33)", "metrics/small11k/train.json",
+        "metrics/small11k/results.json", 8, "epyc", small=True),
+    Run("11k, 8 epochs, 512 points, 64² mask, train.seed 1", "metrics/small11k/train_s1.json",
+        "metrics/small11k/results_s1.json", 8, "epyc", small=True),
     Run("3k (Xeon)", "metrics/bestview3k/train.json", "metrics/bestview3k/results.json", 8, "xeon"),
     Run("10k (Xeon)", "metrics/bestview10k/train.json", "metrics/bestview10k/results.json", 8,
         "xeon"),
@@ -103,7 +108,7 @@ def plot(rows: list[tuple[Run, dict]], out: Path) -> None:
         # spread the runs of one sample count apart, so their intervals do not overlap
         same = [k for k, (_, o) in enumerate(rows) if o["n_train"] == f["n_train"]]
         x = f["n_train"] * (1 + 0.04 * (same.index(i) - (len(same) - 1) / 2))
-        marker = "o" if run.epochs == 8 else "s"
+        marker = "^" if run.small else "o" if run.epochs == 8 else "s"
         kw = dict(color=colour[run.machine], marker=marker, linestyle="none", markersize=7)
         axes[0].plot(x, f["test_cm"], **kw)
         for ax, g in zip(axes[1:], GROUPS, strict=True):
@@ -123,6 +128,8 @@ def plot(rows: list[tuple[Run, dict]], out: Path) -> None:
     handles = [
         plt.Line2D([], [], color="tab:blue", marker="o", ls="none", label="EPYC, 8 epochs"),
         plt.Line2D([], [], color="tab:blue", marker="s", ls="none", label="EPYC, 5 epochs"),
+        plt.Line2D([], [], color="tab:blue", marker="^", ls="none",
+                   label="EPYC, 8 epochs, 512 points, 64² mask"),
         plt.Line2D([], [], color="tab:orange", marker="o", ls="none", label="Xeon, 8 epochs"),
         plt.Line2D([], [], color="grey", ls="--", label="issue 15's +8 (similar objects)"),
     ]

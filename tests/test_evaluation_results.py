@@ -82,6 +82,28 @@ def _trial(group, t, outcomes: dict[str, int], obj="o0") -> ev.TrialResult:
     return ev.TrialResult(group, t, obj, np.zeros(7), views, [], False, True, None, {})
 
 
+def test_label_error_is_summarised_per_group():
+    from pipeline.evaluation.aggregate import label_errors
+    from pipeline.evaluation.report import label_error_groups
+
+    errs = {"similar": [0.1, 0.6, 0.2, None], "novel": [None, 0.3]}
+    results = [
+        ev.TrialResult(g, t, "o0", np.zeros(7), {}, [], False, e is not None, e, {})
+        for g, es in errs.items()
+        for t, e in enumerate(es)
+    ]
+    le = label_errors(results)
+    assert le["n"] == 4 and le["mean"] == pytest.approx(0.3)  # no optimum: left out
+    assert le["groups"]["similar"] == pytest.approx({"mean": 0.3, "median": 0.2, "n": 3})
+    assert le["groups"]["novel"] == pytest.approx({"mean": 0.3, "median": 0.3, "n": 1})
+    assert label_error_groups(le) == " (similar 20.0, novel 30.0 cm median)"
+    # metrics written before the per-group summary, or a group without an optimum
+    assert label_error_groups({"mean": 0.3, "n": 4}) == ""
+    none = label_errors([r for r in results if r.group == "similar"])
+    assert none["groups"]["novel"] == {"mean": None, "median": None, "n": 0}
+    assert label_error_groups(none) == " (similar 20.0 cm median)"
+
+
 def test_deciding_intervals_recover_known_differences(setup):  # noqa: F811
     p, _ = setup(evaluate__detectors=["antipodal"], evaluate__bootstrap=2000)
     rng = np.random.default_rng(7)

@@ -219,8 +219,7 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
         }
         for g in GROUPS
     }
-    errs = [r.label_error_m for r in results if r.label_error_m is not None]
-    out["label_error_m"] = {"mean": float(np.mean(errs)) if errs else None, "n": len(errs)}
+    out["label_error_m"] = label_errors(results)
     dec: dict[str, Any] = {"rounds": len(declutter)}
     for run in ("initial", "optimized"):
         tot: Counter = Counter()
@@ -240,6 +239,24 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
         },
     }
     return out
+
+
+def label_errors(results: list) -> dict[str, Any]:
+    """|MVPNet's raw predicted position − the Eq. 1 label position| (m) over the trials whose
+    object has an optimum: the mean over all, and each group's mean, median and count (the
+    similar objects' figure is the one to set beside the test split's error)."""
+
+    def summary(errs: list[float]) -> dict[str, Any]:
+        return {
+            "mean": float(np.mean(errs)) if errs else None,
+            "median": float(np.median(errs)) if errs else None,
+            "n": len(errs),
+        }
+
+    errs = {g: [r.label_error_m for r in results if r.group == g and r.label_error_m is not None]
+            for g in GROUPS}  # fmt: skip
+    total = summary([e for g in GROUPS for e in errs[g]])
+    return {"mean": total["mean"], "n": total["n"], "groups": {g: summary(errs[g]) for g in GROUPS}}
 
 
 def finite(obj: Any) -> Any:

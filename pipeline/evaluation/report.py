@@ -58,6 +58,15 @@ def half_width(d: dict) -> float:
     return (d["high"] - d["low"]) / 2
 
 
+def label_error_groups(le: dict) -> str:
+    """Each group's median label error as a parenthesis, e.g. ' (similar 9.1, novel 24.0 cm
+    median)', where the metrics hold them (those written before session 33 keep only the mean)."""
+    groups = [(g, d) for g, d in le.get("groups", {}).items() if d["n"]]
+    if not groups:
+        return ""
+    return " (" + ", ".join(f"{g} {100 * d['median']:.1f}" for g, d in groups) + " cm median)"
+
+
 def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") -> str:
     """The paper's Table I (+ baselines, intervals, correlation, declutter) as markdown."""
     ev = params.evaluate
@@ -261,7 +270,7 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
     if le["n"]:
         lines.append(
             f"Mean distance of the predicted position from the Eq. 1 optimum: "
-            f"{100 * le['mean']:.1f} cm over {le['n']} trials."
+            f"{100 * le['mean']:.1f} cm over {le['n']} trials{label_error_groups(le)}."
         )
     lines += figure_notes(metrics, params, groups)
     dec = metrics["declutter"]
@@ -332,8 +341,8 @@ def figure_notes(metrics: dict, params: Params, groups: list[str]) -> list[str]:
     if le["n"]:
         out.append(
             f"- predicted positions lie {100 * le['mean']:.1f} cm from the label positions on "
-            "average (fig_positions_object_frame.png: object frame, lines join a prediction to "
-            "its label)."
+            f"average{label_error_groups(le)} (fig_positions_object_frame.png: object frame, "
+            "lines join a prediction to its label)."
         )
     return out
 

@@ -128,8 +128,14 @@ def plot(rows: list[tuple[Run, dict]], out: Path) -> None:
     handles = [
         plt.Line2D([], [], color="tab:blue", marker="o", ls="none", label="EPYC, 8 epochs"),
         plt.Line2D([], [], color="tab:blue", marker="s", ls="none", label="EPYC, 5 epochs"),
-        plt.Line2D([], [], color="tab:blue", marker="^", ls="none",
-                   label="EPYC, 8 epochs, 512 points, 64² mask"),
+        plt.Line2D(
+            [],
+            [],
+            color="tab:blue",
+            marker="^",
+            ls="none",
+            label="EPYC, 8 epochs, 512 points, 64² mask",
+        ),
         plt.Line2D([], [], color="tab:orange", marker="o", ls="none", label="Xeon, 8 epochs"),
         plt.Line2D([], [], color="grey", ls="--", label="issue 15's +8 (similar objects)"),
     ]

@@ -53,6 +53,7 @@ optimum:
   top_m: 4                # <= 4: each object's best single view (docs/results.md "Best-view labels", session 14); paper 800 of 1500; 16 = the previous default
   eps_scale: 1.5          # DBSCAN eps = eps_scale x median 4-NN distance of the top-M views
   min_samples: 4
+  ranked: 32              # best views kept per object in optima.json: samples.label eq1_admissible's candidates
 samples:
   count: 6000             # total samples (paper 17k); 3000 until session 21 (docs/results.md, "The 6000-sample default")
   test_fraction: 0.1

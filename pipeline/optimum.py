@@ -11,6 +11,10 @@ lower label).  Per object the result is one of
 * ``failed``    no usable scores (object never visible, all scores zero, NaN): ``position`` is
                 null and ``reason`` says why.  Downstream stages must skip these objects.
 
+Every record also keeps its ``optimum.ranked`` best-scoring views (``ranked``: view indices,
+object-frame positions and scores, best first), the candidates of ``samples.label:
+eq1_admissible`` (docs/admissible_labels.md).
+
 ``data/optima.json`` maps object id -> that record; ``plots/views/<object_id>.png`` shows the
 paper's Fig. 4 (3D scatter of view positions coloured by score plus the X-Y, X-Z, Y-Z
 projections, the optimum starred).
@@ -70,6 +74,7 @@ def find_optimum(
         "best_view": None,
         "score": None,
         "cluster_views": [],
+        "ranked": {"views": [], "positions": [], "scores": []},
     }
     if positions.shape != (len(scores), 3) or len(scores) == 0:
         rec["reason"] = (
@@ -88,7 +93,14 @@ def find_optimum(
         rec["reason"] = "all view scores are zero: no view affords a grasp"
         return rec
     order = np.argsort(-scores, kind="stable")
-    order = order[scores[order] > 0][: cfg.top_m]
+    order = order[scores[order] > 0]
+    ranked = order[: cfg.ranked]  # samples.label: eq1_admissible's candidates, best first
+    rec["ranked"] = {
+        "views": [int(k) for k in ranked],
+        "positions": positions[ranked].tolist(),
+        "scores": scores[ranked].tolist(),
+    }
+    order = order[: cfg.top_m]
     best = int(order[0])
     rec.update(best_view=best, top_m=int(len(order)))
     top = positions[order]
@@ -156,6 +168,7 @@ def bin_optimum(
     if b["best_view"] is not None:
         b["best_view"] = int(idx[b["best_view"]])
     b["cluster_views"] = [int(idx[k]) for k in b["cluster_views"]]
+    b["ranked"]["views"] = [int(idx[k]) for k in b["ranked"]["views"]]
     return {"yaw_deg": yaw_deg, **b}
 
 

@@ -100,13 +100,19 @@ LABEL_P_OBJ = [0.0, -0.42, 0.18]  # an admissible optimum in the object frame (t
 
 
 def optimum_record() -> dict:
-    """An object's optima.json record: the Eq. 1 optimum and three yaw bins (``label_yaw``),
-    the outer ones elsewhere so that label_yaw looks from its own pose on some trials."""
+    """An object's optima.json record: the Eq. 1 optimum, three yaw bins (``label_yaw``), the
+    outer ones elsewhere so that label_yaw looks from its own pose on some trials, and two
+    ranked views (``label_admissible``), the optimum first."""
     bins = [(-30.0, [-0.05, -0.42, 0.18]), (0.0, LABEL_P_OBJ), (30.0, [0.05, -0.42, 0.18])]
     return {
         "status": "ok",
         "position": LABEL_P_OBJ,
         "yaw_bins": [{"yaw_deg": y, "status": "ok", "position": q} for y, q in bins],
+        "ranked": {
+            "views": [0, 1],
+            "positions": [LABEL_P_OBJ, [0.0, -0.38, 0.24]],
+            "scores": [0.9, 0.8],
+        },
     }
 
 

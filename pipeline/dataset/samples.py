@@ -269,6 +269,31 @@ def optimum_at_yaw(rec: dict[str, Any], yaw: float | None) -> np.ndarray | None:
     return np.asarray(bins[int(np.argmin(d))]["position"], dtype=np.float64)
 
 
+def admissible_optimum(
+    rec: dict[str, Any], pose: np.ndarray, views_cfg, layout
+) -> np.ndarray | None:
+    """(3,) ``samples.label: eq1_admissible``'s optimum (object frame): the best-scoring of the
+    object's ``ranked`` canonical views whose Eq. 1 position at ``pose`` is admissible (the
+    angular and distance ranges and a clear sight line to the object, from the compartment's
+    walls at this pose), or None when none is.  It is the canonical optimum itself whenever that
+    is admissible (docs/admissible_labels.md)."""
+    from pipeline.views import admissible
+
+    if rec.get("status") not in ("ok", "fallback"):
+        return None
+    if "ranked" not in rec:
+        raise MvpError(
+            "samples.label: eq1_admissible needs each object's ranked views (optima.json "
+            "ranked, written since session 33): rerun `dvc repro optimum`"
+        )
+    first = np.asarray(rec["position"], dtype=np.float64)
+    cands = [first, *np.asarray(rec["ranked"]["positions"], dtype=np.float64).reshape(-1, 3)]
+    P = np.stack(cands)
+    t = np.stack([best_position(pose[:3], pose[3:], p) for p in P])  # Eq. 1 for each
+    ok = np.flatnonzero(admissible(t, pose[:3], views_cfg, layout))
+    return P[ok[0]].copy() if len(ok) else None
+
+
 def label_optimum(
     rec: dict[str, Any], pose: np.ndarray | None, rest: np.ndarray | None, label: str
 ) -> np.ndarray | None:
@@ -286,6 +311,11 @@ def label_optimum(
         raise MvpError(
             "samples.label: scene is chosen in each sample's scene (scene_candidates), not read from "
             "optima.json"
+        )
+    if label == "eq1_admissible":
+        raise MvpError(
+            "samples.label: eq1_admissible depends on the admissible region at the pose: "
+            "use admissible_optimum"
         )
     if pose is None or rest is None:
         raise MvpError(
@@ -359,7 +389,13 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         s_i = int(rng.integers(len(pool.levels)))
         obj = pool.objects[j]
         pose = object_pose(params, pool.rest[j], float(pool.levels[s_i]), obj, rng)
-        if cfg.label != "scene":  # scene: chosen below, once the scene is rendered
+        if cfg.label == "eq1_admissible":
+            p_obj = admissible_optimum(optima[obj.object_id], pose, params.views, lay)
+            if p_obj is None:
+                rejected["optimum_inadmissible"] += 1
+                continue
+            t_best = best_position(pose[:3], pose[3:], p_obj)  # Eq. 1
+        elif cfg.label != "scene":  # scene: chosen below, once the scene is rendered
             p_obj = label_optimum(optima[obj.object_id], pose, pool.rest[j], cfg.label)
             t_best = best_position(pose[:3], pose[3:], p_obj)  # Eq. 1
             if not admissible(t_best[None], pose[:3], params.views, lay)[0]:

@@ -33,14 +33,24 @@ from pipeline.evaluation.world import GROUPS
 from pipeline.rng import Stream, item_rng
 
 # optimized - each, paired
-DECISIVE = ("random", "heuristic", "world_mean", "label", "label_yaw", "label_world")
-SHARES = ("oracle", "label", "label_yaw", "label_world")  # the share of their gain MVPNet realises
+DECISIVE = (
+    "random",
+    "heuristic",
+    "world_mean",
+    "label",
+    "label_yaw",
+    "label_world",
+    "label_admissible",
+)
+# the share of their gain MVPNet realises
+SHARES = ("oracle", "label", "label_yaw", "label_world", "label_admissible")
 # paired contrasts between two references, a - b: the other label designs against Eq. 1's, and
 # a model.critic checkpoint's chosen view against its regressed one (docs/critic.md)
 CONTRASTS = (
     ("label_yaw", "label"),
     ("label_world", "label"),
     ("label_yaw", "label_world"),
+    ("label_admissible", "label"),
     ("critic", "optimized"),
 )
 

@@ -270,6 +270,9 @@ class RelookContext:
                  (optima rendered at several ``render.yaws_deg``), or None: only ``label_yaw``
     label_world_pos: (3,) the canonical optimum's world offset from the true object centre, not
                  turned with the object's yaw (``samples.label: world``): only ``label_world``
+    label_admissible_pos: (3,) ``samples.label: eq1_admissible``'s label at the true pose: the best
+                 of the object's ranked canonical views whose Eq. 1 position is admissible
+                 there, or None (none is): only ``label_admissible``
     world_offset:(3,) the training set's mean optimum offset from the object centre, or None
     net:         () -> the loaded MVPNet (lazy)
     true_obj_pose: (7,) the object's true world pose at S0, or None: only the privileged
@@ -287,6 +290,7 @@ class RelookContext:
     label_pos: np.ndarray | None = None
     label_yaw_pos: np.ndarray | None = None
     label_world_pos: np.ndarray | None = None
+    label_admissible_pos: np.ndarray | None = None
     world_offset: np.ndarray | None = None
     true_obj_pose: np.ndarray | None = None
     cache: dict[str, Any] = field(default_factory=dict)
@@ -400,6 +404,18 @@ def _label(ctx: RelookContext) -> Decision:
     if ctx.label_pos is None:
         return Decision(None)
     return _clamped_aimed(ctx, ctx.label_pos, "label")
+
+
+@register_relook("label_admissible")
+def _label_admissible(ctx: RelookContext) -> Decision:
+    """``label`` re-ranked where the world forbids it: the best of the object's ranked
+    canonical views whose Eq. 1 position at the true pose is admissible (``samples.label:
+    eq1_admissible``; docs/admissible_labels.md).  The same view as ``label`` whenever that is
+    admissible; clamped and aimed with the estimate the same way.  Absent when no ranked view is
+    admissible."""
+    if ctx.label_admissible_pos is None:
+        return Decision(None)
+    return _clamped_aimed(ctx, ctx.label_admissible_pos, "label_admissible")
 
 
 @register_relook("world_mean")

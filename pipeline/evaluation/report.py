@@ -32,6 +32,7 @@ LABELS = {
     "label": "Label view (Eq. 1 optimum at the true pose)",
     "label_yaw": "Label view, yaw bins (optimum rendered nearest the true yaw)",
     "label_world": "Label view, world-fixed (canonical optimum's world offset, not turned)",
+    "label_admissible": "Label view, admissible (best ranked canonical view admissible at the pose)",
     "world_mean": "World mean (training set's mean optimum offset)",
     "critic": "Critic (MVPNet's best-scored of evaluate.critic_views candidates)",
 }
@@ -215,6 +216,8 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
             "Designs paired on the same trials (`label_yaw`: the optimum rendered nearest "
             "the object's yaw; `label_world`: the canonical optimum's world offset, not turned "
             "with the object; `label`: Eq. 1's canonical optimum; docs/yaw_labels.md; "
+            "`label_admissible`: the best ranked canonical view admissible at the pose, "
+            "docs/admissible_labels.md; "
             "`critic`: the network's best-scored candidate against its own regressed view, "
             "docs/critic.md):",
             "",

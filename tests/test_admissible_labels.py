@@ -1,0 +1,101 @@
+"""Labels re-ranked where the world forbids the optimum (docs/admissible_labels.md): optima.json's
+``ranked`` views, ``samples.label: eq1_admissible`` and the ``label_admissible`` relook."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import zarr
+
+from pipeline.config import ComputeConfig, OptimumConfig, load_params
+from pipeline.dataset.samples import admissible_optimum, generate_samples, label_optimum
+from pipeline.errors import MvpError
+from pipeline.geometry import best_position, yaw_quat
+from pipeline.optimum import bin_optimum, find_optimum
+from pipeline.sim.catalog import build_catalog
+from pipeline.sim.layout import Layout
+from pipeline.views import admissible
+
+FRONT = [0.05, -0.42, 0.12]  # admissible at the tiny profile's poses (tests/test_yaw_labels.py)
+FAR = [0.0, -1.5, 0.3]  # 1.5 m away: beyond views.distance_m at every pose
+
+
+def test_ranked_views_are_the_best_positive_ones_best_first():
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(-0.3, 0.3, (40, 3))
+    scores = rng.uniform(0, 1, 40)
+    scores[[3, 7]] = 0.0  # never ranked: no grasp
+    rec = find_optimum(pos, scores, np.ones(40, bool), OptimumConfig(top_m=4, ranked=10))
+    r = rec["ranked"]
+    want = np.argsort(-scores, kind="stable")[:10]
+    assert r["views"] == want.tolist() and r["views"][0] == rec["best_view"]
+    np.testing.assert_array_equal(r["positions"], pos[want])
+    assert r["scores"] == sorted(r["scores"], reverse=True) and min(r["scores"]) > 0
+    few = find_optimum(pos, scores, np.ones(40, bool), OptimumConfig(ranked=64))
+    assert len(few["ranked"]["views"]) == 38  # every positive view, no more
+    failed = find_optimum(pos, np.zeros(40), np.ones(40, bool), OptimumConfig())
+    assert failed["status"] == "failed" and failed["ranked"]["views"] == []
+    # a yaw bin's ranked views index the object's full view list, as its best view does
+    idx = np.arange(40, 80)
+    cam = np.concatenate([np.zeros((80, 3)), np.tile([1.0, 0, 0, 0], (80, 1))], axis=1)
+    cam[idx, :3] = pos
+    obj = np.tile([0.0, 0, 0, 1, 0, 0, 0], (80, 1))
+    b = bin_optimum(cam, obj, np.r_[np.zeros(40), scores], np.ones(80, bool), idx, 0.0,
+                    OptimumConfig(top_m=4, ranked=10))  # fmt: skip
+    assert b["ranked"]["views"] == (want + 40).tolist() and b["best_view"] == int(want[0]) + 40
+
+
+def _pose(params, yaw_deg=10.0):
+    lay = Layout.from_config(params.scene)
+    centre = np.array([0.0, 0.0, params.scene.table_height_m + 0.03])
+    return np.array([*centre, *yaw_quat(np.radians(yaw_deg))]), lay
+
+
+def test_admissible_optimum_is_the_optimum_where_it_can_be_and_the_next_best_elsewhere(
+    params_file,
+):
+    params = load_params(params_file())
+    pose, lay = _pose(params)
+    ranked = {"views": [0, 1, 2], "positions": [FAR, [0.0, -1.4, 0.2], FRONT], "scores": [3, 2, 1]}
+    front_first = {"status": "ok", "position": FRONT, "ranked": ranked}
+    np.testing.assert_array_equal(admissible_optimum(front_first, pose, params.views, lay), FRONT)
+    # the optimum 1.5 m out: the best admissible ranked view, skipping the second one (1.4 m)
+    far = {"status": "fallback", "position": FAR, "ranked": ranked}
+    p = admissible_optimum(far, pose, params.views, lay)
+    np.testing.assert_array_equal(p, FRONT)
+    t = best_position(pose[:3], pose[3:], p)
+    assert admissible(t[None], pose[:3], params.views, lay)[0]
+    none = {"status": "ok", "position": FAR, "ranked": {**ranked, "positions": [FAR, FAR]}}
+    assert admissible_optimum(none, pose, params.views, lay) is None
+    assert admissible_optimum({"status": "failed"}, pose, params.views, lay) is None
+    with pytest.raises(MvpError, match=r"ranked views .*dvc repro optimum"):
+        admissible_optimum({"status": "ok", "position": FAR}, pose, params.views, lay)
+    with pytest.raises(MvpError, match="admissible_optimum"):
+        label_optimum(far, pose, pose, "eq1_admissible")
+
+
+def test_eq1_admissible_samples_take_the_admissible_view_where_eq1_cannot(tmp_path, params_file):
+    """Every object's optimum is 1.5 m out: eq1 rejects every draw and fails, eq1_admissible
+    labels every sample with the ranked view that is admissible."""
+    ranked = {"views": [0, 1], "positions": [FAR, FRONT], "scores": [2.0, 1.0]}
+    params = load_params(params_file(samples__count=12, samples__label="eq1_admissible"))
+    optima = {
+        o.object_id: {"status": "fallback", "position": FAR, "ranked": ranked}
+        for o in build_catalog(params.objects)
+    }
+    out = tmp_path / "s.zarr"
+    sync = ComputeConfig(scheduler="synchronous")
+    summary = generate_samples(params, optima, out, tmp_path / "s.json", sync)
+    assert summary["count"] == 12  # (a draw where FRONT too is blocked is still redrawn)
+    root = zarr.open_group(str(out), mode="r")
+    lay = Layout.from_config(params.scene)
+    for split in ("train", "test"):
+        g = root[split]
+        for pose, p in zip(g["obj_pose"][:], g["p_cam_obj"][:], strict=True):
+            np.testing.assert_allclose(p, FRONT, atol=1e-6)
+            t = best_position(pose[:3].astype(float), pose[3:].astype(float), p.astype(float))
+            assert admissible(t[None], pose[:3].astype(float), params.views, lay)[0]
+    eq1 = load_params(params_file(samples__count=12, samples__label="eq1"))
+    with pytest.raises(MvpError, match="optimum_inadmissible"):
+        generate_samples(eq1, optima, tmp_path / "e.zarr", tmp_path / "e.json", sync)
+    assert not (tmp_path / "e.zarr").exists()  # nothing half-written

@@ -179,7 +179,8 @@ class OptimumConfig(_Section):
         32,
         ge=1,
         description="each object's best-scoring views kept in optima.json (``ranked``), best "
-        "first: samples.label eq1_admissible's candidates (docs/admissible_labels.md)",
+        "first: samples.label eq1_admissible's and eq1_nearest's candidates "
+        "(docs/admissible_labels.md)",
     )
 
 
@@ -211,16 +212,17 @@ class SamplesConfig(_Section):
     colour_jitter: float = Field(0.25, ge=0, le=1, description="object/table/wall RGB offset, max")
     distractors: int = Field(0, ge=0, le=4)
     max_draws: int = Field(20, ge=1, description="redraws per sample before it is an error")
-    label: Literal["eq1", "eq1_admissible", "yaw", "world", "scene"] = Field(
+    label: Literal["eq1", "eq1_admissible", "eq1_nearest", "yaw", "world", "scene"] = Field(
         "eq1",
         description="the label's optimum: eq1 = the canonical-yaw optimum carried to the sample's "
         "pose by Eq. 1 (paper); eq1_admissible = the best of the optimum.ranked canonical views "
-        "whose Eq. 1 position at the sample's pose is admissible (docs/admissible_labels.md); yaw = the optimum of the render.yaws_deg bin nearest the "
-        "sample's yaw, carried by Eq. 1 for the rest; world = the canonical optimum's offset "
-        "from the object kept fixed in the world, not turned with the object's yaw "
-        "(docs/yaw_labels.md); scene = the best of samples.scene_views admissible views "
-        "rendered in the sample's own scene and scored by scoring.quality, as the evaluation's "
-        "oracle chooses (docs/scene_labels.md)",
+        "whose Eq. 1 position at the sample's pose is admissible; eq1_nearest = of those, the "
+        "one whose Eq. 1 position lies nearest the optimum's (docs/admissible_labels.md); "
+        "yaw = the optimum of the render.yaws_deg bin nearest the sample's yaw, carried by "
+        "Eq. 1 for the rest; world = the canonical optimum's offset from the object kept fixed "
+        "in the world, not turned with the object's yaw (docs/yaw_labels.md); scene = the best "
+        "of samples.scene_views admissible views rendered in the sample's own scene and scored "
+        "by scoring.quality, as the evaluation's oracle chooses (docs/scene_labels.md)",
     )
     scene_views: int = Field(
         16,

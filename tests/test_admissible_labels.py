@@ -1,5 +1,6 @@
 """Labels re-ranked where the world forbids the optimum (docs/admissible_labels.md): optima.json's
-``ranked`` views, ``samples.label: eq1_admissible`` and the ``label_admissible`` relook."""
+``ranked`` views, ``samples.label: eq1_admissible`` / ``eq1_nearest`` and the
+``label_admissible`` / ``label_nearest`` relooks."""
 
 from __future__ import annotations
 
@@ -74,11 +75,34 @@ def test_admissible_optimum_is_the_optimum_where_it_can_be_and_the_next_best_els
         label_optimum(far, pose, pose, "eq1_admissible")
 
 
-def test_eq1_admissible_samples_take_the_admissible_view_where_eq1_cannot(tmp_path, params_file):
+def test_nearest_pick_is_the_admissible_view_nearest_the_optimum_not_the_best(params_file):
+    params = load_params(params_file())
+    pose, lay = _pose(params)
+    near = [0.0, -0.55, 0.2]  # admissible, 0.96 m from FAR's Eq. 1 position; FRONT 1.10 m
+    ranked = {"views": [0, 1, 2], "positions": [FAR, FRONT, near], "scores": [3, 2, 1]}
+    far = {"status": "ok", "position": FAR, "ranked": ranked}
+    np.testing.assert_array_equal(admissible_optimum(far, pose, params.views, lay), FRONT)
+    p = admissible_optimum(far, pose, params.views, lay, "nearest")
+    np.testing.assert_array_equal(p, near)
+    t = best_position(pose[:3], pose[3:], p)
+    assert admissible(t[None], pose[:3], params.views, lay)[0]
+    # the optimum itself wherever it is admissible, though a ranked view lies nearer still
+    front = {"status": "ok", "position": FRONT, "ranked": {**ranked, "positions": [FRONT, near]}}
+    np.testing.assert_array_equal(
+        admissible_optimum(front, pose, params.views, lay, "nearest"), FRONT
+    )
+    with pytest.raises(MvpError, match="pick must be best or nearest"):
+        admissible_optimum(far, pose, params.views, lay, "closest")
+    with pytest.raises(MvpError, match="admissible_optimum"):
+        label_optimum(far, pose, pose, "eq1_nearest")
+
+
+@pytest.mark.parametrize("label", ["eq1_admissible", "eq1_nearest"])
+def test_admissible_samples_take_the_admissible_view_where_eq1_cannot(tmp_path, params_file, label):
     """Every object's optimum is 1.5 m out: eq1 rejects every draw and fails, eq1_admissible
-    labels every sample with the ranked view that is admissible."""
+    and eq1_nearest label every sample with the ranked view that is admissible."""
     ranked = {"views": [0, 1], "positions": [FAR, FRONT], "scores": [2.0, 1.0]}
-    params = load_params(params_file(samples__count=12, samples__label="eq1_admissible"))
+    params = load_params(params_file(samples__count=12, samples__label=label))
     optima = {
         o.object_id: {"status": "fallback", "position": FAR, "ranked": ranked}
         for o in build_catalog(params.objects)
@@ -99,3 +123,34 @@ def test_eq1_admissible_samples_take_the_admissible_view_where_eq1_cannot(tmp_pa
     with pytest.raises(MvpError, match="optimum_inadmissible"):
         generate_samples(eq1, optima, tmp_path / "e.zarr", tmp_path / "e.json", sync)
     assert not (tmp_path / "e.zarr").exists()  # nothing half-written
+
+
+def test_label_jumps_measures_each_pick_from_the_clamped_optimum(params_file, tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    from pipeline.evaluation.relook import clamp_to_region
+
+    spec = importlib.util.spec_from_file_location(
+        "label_jumps", Path(__file__).resolve().parents[1] / "scripts" / "label_jumps.py"
+    )
+    lj = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lj)
+    params = load_params(params_file())
+    pose, lay = _pose(params)
+    near = [0.0, -0.55, 0.2]
+    ranked = {"views": [0, 1, 2], "positions": [FAR, FRONT, near], "scores": [3, 2, 1]}
+    optima = {
+        "far": {"status": "ok", "position": FAR, "ranked": ranked},
+        "front": {"status": "ok", "position": FRONT, "ranked": ranked},  # admissible: no row
+    }
+    d = lj.jumps(params, optima, ["far", "front"], np.stack([pose, pose]), [0, 1])
+    assert d.shape == (1, 2)
+    t0 = best_position(pose[:3], pose[3:], np.asarray(FAR, float))
+    clamped, moved = clamp_to_region(t0, pose[:3], params.views, lay, np.random.default_rng(0))
+    assert moved
+    for k, p in enumerate((FRONT, near)):
+        t = best_position(pose[:3], pose[3:], np.asarray(p, float))
+        assert d[0, k] == pytest.approx(np.linalg.norm(t - clamped))
+    assert d[0, 1] < d[0, 0]  # the nearest pick moves less
+    assert lj.main(["--samples", str(tmp_path / "none.zarr")]) == 2

@@ -405,6 +405,7 @@ def test_results_command_on_the_tiny_profile(tmp_path, params_file):
                 assert ci[k]["sr5"]["low"] <= ci[k]["sr5"]["diff"] <= ci[k]["sr5"]["high"]
             assert "optimized-world_mean" in ci and "share_oracle" in ci
             assert "label_admissible-label" in ci and "share_label_admissible" in ci
+            assert "label_nearest-label" in ci and "label_admissible-label_nearest" in ci
         assert m["correlation"][det]["n_views"] == 0  # no per-view quality in results mode
     report = (out / "results.md").read_text()
     assert report.startswith("# Results") and "The comparisons that decide" in report

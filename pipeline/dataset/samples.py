@@ -269,29 +269,43 @@ def optimum_at_yaw(rec: dict[str, Any], yaw: float | None) -> np.ndarray | None:
     return np.asarray(bins[int(np.argmin(d))]["position"], dtype=np.float64)
 
 
+# samples.label values chosen among the ranked views admissible at the pose, and their pick
+ADMISSIBLE_PICKS = {"eq1_admissible": "best", "eq1_nearest": "nearest"}
+
+
 def admissible_optimum(
-    rec: dict[str, Any], pose: np.ndarray, views_cfg, layout
+    rec: dict[str, Any], pose: np.ndarray, views_cfg, layout, pick: str = "best"
 ) -> np.ndarray | None:
-    """(3,) ``samples.label: eq1_admissible``'s optimum (object frame): the best-scoring of the
-    object's ``ranked`` canonical views whose Eq. 1 position at ``pose`` is admissible (the
-    angular and distance ranges and a clear sight line to the object, from the compartment's
-    walls at this pose), or None when none is.  It is the canonical optimum itself whenever that
-    is admissible (docs/admissible_labels.md)."""
+    """(3,) the optimum (object frame) of ``samples.label: eq1_admissible`` (``pick`` best) or
+    ``eq1_nearest`` (``pick`` nearest) at ``pose``, or None when no candidate is admissible.
+    The candidates are the canonical optimum and then the object's ``ranked`` canonical views;
+    a candidate is admissible when its Eq. 1 position at ``pose`` is (the angular and distance
+    ranges and a clear sight line to the object, from the compartment's walls at this pose).
+    best: the best-scoring admissible candidate; nearest: the admissible candidate whose Eq. 1
+    position lies nearest the optimum's, so that the label moves as little as the scored views
+    allow where the optimum leaves the region.  Both are the canonical optimum itself whenever
+    that is admissible (docs/admissible_labels.md)."""
     from pipeline.views import admissible
 
+    if pick not in ("best", "nearest"):
+        raise MvpError(f"admissible_optimum: pick must be best or nearest, not {pick!r}")
     if rec.get("status") not in ("ok", "fallback"):
         return None
     if "ranked" not in rec:
         raise MvpError(
-            "samples.label: eq1_admissible needs each object's ranked views (optima.json "
-            "ranked, written since session 33): rerun `dvc repro optimum`"
+            "samples.label: eq1_admissible and eq1_nearest need each object's ranked views "
+            "(optima.json ranked, written since session 33): rerun `dvc repro optimum`"
         )
     first = np.asarray(rec["position"], dtype=np.float64)
     cands = [first, *np.asarray(rec["ranked"]["positions"], dtype=np.float64).reshape(-1, 3)]
     P = np.stack(cands)
     t = np.stack([best_position(pose[:3], pose[3:], p) for p in P])  # Eq. 1 for each
     ok = np.flatnonzero(admissible(t, pose[:3], views_cfg, layout))
-    return P[ok[0]].copy() if len(ok) else None
+    if not len(ok):
+        return None
+    if pick == "nearest":  # the first nearest on ties (argmin), so the optimum when admissible
+        return P[ok[int(np.argmin(np.linalg.norm(t[ok] - t[0], axis=1)))]].copy()
+    return P[ok[0]].copy()
 
 
 def label_optimum(
@@ -312,9 +326,9 @@ def label_optimum(
             "samples.label: scene is chosen in each sample's scene (scene_candidates), not read from "
             "optima.json"
         )
-    if label == "eq1_admissible":
+    if label in ADMISSIBLE_PICKS:
         raise MvpError(
-            "samples.label: eq1_admissible depends on the admissible region at the pose: "
+            f"samples.label: {label} depends on the admissible region at the pose: "
             "use admissible_optimum"
         )
     if pose is None or rest is None:
@@ -389,8 +403,10 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         s_i = int(rng.integers(len(pool.levels)))
         obj = pool.objects[j]
         pose = object_pose(params, pool.rest[j], float(pool.levels[s_i]), obj, rng)
-        if cfg.label == "eq1_admissible":
-            p_obj = admissible_optimum(optima[obj.object_id], pose, params.views, lay)
+        if cfg.label in ADMISSIBLE_PICKS:
+            p_obj = admissible_optimum(
+                optima[obj.object_id], pose, params.views, lay, ADMISSIBLE_PICKS[cfg.label]
+            )
             if p_obj is None:
                 rejected["optimum_inadmissible"] += 1
                 continue

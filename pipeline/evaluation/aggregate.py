@@ -41,9 +41,10 @@ DECISIVE = (
     "label_yaw",
     "label_world",
     "label_admissible",
+    "label_nearest",
 )
 # the share of their gain MVPNet realises
-SHARES = ("oracle", "label", "label_yaw", "label_world", "label_admissible")
+SHARES = ("oracle", "label", "label_yaw", "label_world", "label_admissible", "label_nearest")
 # paired contrasts between two references, a - b: the other label designs against Eq. 1's, and
 # a model.critic checkpoint's chosen view against its regressed one (docs/critic.md)
 CONTRASTS = (
@@ -51,6 +52,8 @@ CONTRASTS = (
     ("label_world", "label"),
     ("label_yaw", "label_world"),
     ("label_admissible", "label"),
+    ("label_nearest", "label"),
+    ("label_admissible", "label_nearest"),
     ("critic", "optimized"),
 )
 

@@ -273,6 +273,8 @@ class RelookContext:
     label_admissible_pos: (3,) ``samples.label: eq1_admissible``'s label at the true pose: the best
                  of the object's ranked canonical views whose Eq. 1 position is admissible
                  there, or None (none is): only ``label_admissible``
+    label_nearest_pos: (3,) ``samples.label: eq1_nearest``'s: of those views, the one whose Eq. 1
+                 position lies nearest the optimum's, or None: only ``label_nearest``
     world_offset:(3,) the training set's mean optimum offset from the object centre, or None
     net:         () -> the loaded MVPNet (lazy)
     true_obj_pose: (7,) the object's true world pose at S0, or None: only the privileged
@@ -291,6 +293,7 @@ class RelookContext:
     label_yaw_pos: np.ndarray | None = None
     label_world_pos: np.ndarray | None = None
     label_admissible_pos: np.ndarray | None = None
+    label_nearest_pos: np.ndarray | None = None
     world_offset: np.ndarray | None = None
     true_obj_pose: np.ndarray | None = None
     cache: dict[str, Any] = field(default_factory=dict)
@@ -416,6 +419,18 @@ def _label_admissible(ctx: RelookContext) -> Decision:
     if ctx.label_admissible_pos is None:
         return Decision(None)
     return _clamped_aimed(ctx, ctx.label_admissible_pos, "label_admissible")
+
+
+@register_relook("label_nearest")
+def _label_nearest(ctx: RelookContext) -> Decision:
+    """``label`` moved as little as the scored views allow where the world forbids it: of the
+    object's ranked canonical views whose Eq. 1 position at the true pose is admissible, the one
+    nearest Eq. 1's optimum (``samples.label: eq1_nearest``; docs/admissible_labels.md).  The
+    same view as ``label`` whenever that is admissible; clamped and aimed with the estimate the
+    same way.  Absent when no ranked view is admissible."""
+    if ctx.label_nearest_pos is None:
+        return Decision(None)
+    return _clamped_aimed(ctx, ctx.label_nearest_pos, "label_nearest")
 
 
 @register_relook("world_mean")

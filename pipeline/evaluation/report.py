@@ -33,6 +33,8 @@ LABELS = {
     "label_yaw": "Label view, yaw bins (optimum rendered nearest the true yaw)",
     "label_world": "Label view, world-fixed (canonical optimum's world offset, not turned)",
     "label_admissible": "Label view, admissible (best ranked canonical view admissible at the pose)",
+    "label_nearest": "Label view, nearest admissible (ranked view admissible at the pose, nearest "
+    "the optimum)",
     "world_mean": "World mean (training set's mean optimum offset)",
     "critic": "Critic (MVPNet's best-scored of evaluate.critic_views candidates)",
 }
@@ -217,6 +219,7 @@ def report_markdown(metrics: dict, params: Params, title: str = "Evaluation") ->
             "the object's yaw; `label_world`: the canonical optimum's world offset, not turned "
             "with the object; `label`: Eq. 1's canonical optimum; docs/yaw_labels.md; "
             "`label_admissible`: the best ranked canonical view admissible at the pose, "
+            "`label_nearest`: the one of them nearest Eq. 1's optimum, "
             "docs/admissible_labels.md; "
             "`critic`: the network's best-scored candidate against its own regressed view, "
             "docs/critic.md):",
@@ -344,8 +347,8 @@ def figure_notes(metrics: dict, params: Params, groups: list[str]) -> list[str]:
     if le["n"]:
         out.append(
             f"- predicted positions lie {100 * le['mean']:.1f} cm from the label positions on "
-            f"average{label_error_groups(le)} (fig_positions_object_frame.png: object frame, "
-            "lines join a prediction to its label)."
+            f"average{label_error_groups(le)}; fig_positions_object_frame.png draws them in "
+            "the object frame, a line joining each prediction to its label."
         )
     return out
 

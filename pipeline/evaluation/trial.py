@@ -109,16 +109,19 @@ def label_optimum(
     return choose(opt, pose, rest, label)
 
 
-def admissible_label(job: Job, object_id: str, pose: np.ndarray, layout) -> np.ndarray | None:
-    """(3,) ``samples.label: eq1_admissible``'s optimum (object frame) at the object's true
-    ``pose``: the best of its ranked canonical views admissible there, or None (no optimum, none
+def admissible_label(
+    job: Job, object_id: str, pose: np.ndarray, layout, pick: str = "best"
+) -> np.ndarray | None:
+    """(3,) ``samples.label: eq1_admissible``'s (``pick`` best) or ``eq1_nearest``'s (``pick``
+    nearest) optimum (object frame) at the object's true ``pose``: the best, or the nearest Eq.
+    1's optimum, of its ranked canonical views admissible there; or None (no optimum, none
     admissible, or optima.json written before it kept ``ranked`` views)."""
     from pipeline.dataset.samples import admissible_optimum
 
     opt = job.optima.get(object_id)
     if opt is None or "ranked" not in opt:
         return None
-    return admissible_optimum(opt, pose, job.params.views, layout)
+    return admissible_optimum(opt, pose, job.params.views, layout, pick)
 
 
 def run_trial(
@@ -206,6 +209,7 @@ def run_trial(
         p_yaw = label_optimum(job, obj.object_id, obj_pose0, job.rest(j), "yaw")
         p_world = label_optimum(job, obj.object_id, obj_pose0, job.rest(j), "world")
         p_adm = admissible_label(job, obj.object_id, obj_pose0, lay)
+        p_near = admissible_label(job, obj.object_id, obj_pose0, lay, "nearest")
         R0 = quat_to_matrix(obj_pose0[3:])
         ctx = R.RelookContext(
             params=params,
@@ -224,6 +228,9 @@ def run_trial(
             label_admissible_pos=None
             if p_adm is None
             else best_position(centre, obj_pose0[3:], p_adm),
+            label_nearest_pos=None
+            if p_near is None
+            else best_position(centre, obj_pose0[3:], p_near),
             world_offset=None if job.world_offset is None else np.asarray(job.world_offset),
             true_obj_pose=obj_pose0,
         )

@@ -38,7 +38,7 @@ def jumps(params, optima: dict, object_ids: list[str], poses, objects) -> np.nda
     """(n, 2) distances (m) of the two picks from the clamped optimum, one row per pose whose
     Eq. 1 optimum is inadmissible (NaN where a pick has no admissible view)."""
     lay = Layout.from_config(params.scene)
-    rng = np.random.default_rng(0)  # the clamp's tie-breaking draws only
+    rng = np.random.default_rng(0)  # only the clamp's fallback (a grid with no clear view) draws
     rows = []
     for pose, j in zip(poses, objects, strict=True):
         rec = optima[object_ids[int(j)]]

@@ -86,8 +86,9 @@ def test_nearest_pick_is_the_admissible_view_nearest_the_optimum_not_the_best(pa
     np.testing.assert_array_equal(p, near)
     t = best_position(pose[:3], pose[3:], p)
     assert admissible(t[None], pose[:3], params.views, lay)[0]
-    # the optimum itself wherever it is admissible, though a ranked view lies nearer still
-    front = {"status": "ok", "position": FRONT, "ranked": {**ranked, "positions": [FRONT, near]}}
+    # the optimum itself wherever it is admissible (distance 0), whatever is ranked first
+    ranked_near = {"views": [0, 1], "positions": [near, FAR], "scores": [2, 1]}
+    front = {"status": "ok", "position": FRONT, "ranked": ranked_near}
     np.testing.assert_array_equal(
         admissible_optimum(front, pose, params.views, lay, "nearest"), FRONT
     )

@@ -15,6 +15,7 @@ Every run named here was made on the headline's trials (the same params and seed
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 from dataclasses import dataclass
@@ -62,6 +63,7 @@ SHARES = (
 )  # fmt: skip
 
 
+@functools.cache  # the headline is every row's reference: read it once (never mutated)
 def _read(rel: str, root: Path) -> dict:
     try:
         return json.loads((root / rel).read_text())

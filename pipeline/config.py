@@ -224,6 +224,15 @@ class SamplesConfig(_Section):
         "of samples.scene_views admissible views rendered in the sample's own scene and scored "
         "by scoring.quality, as the evaluation's oracle chooses (docs/scene_labels.md)",
     )
+    wall_share: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="with samples.label eq1_admissible or eq1_nearest: the share of samples drawn "
+        "at wall poses, where Eq. 1 carries the optimum out of the admissible region (about 18 % "
+        "of free draws); 0 = as drawn. Raise samples.max_draws with it: a wall pose takes about "
+        "5.5 draws (docs/admissible_labels.md)",
+    )
     scene_views: int = Field(
         16,
         ge=1,
@@ -242,6 +251,12 @@ class SamplesConfig(_Section):
         _check_range("samples.position_jitter_m", self.position_jitter_m)
         _check_range("samples.scale_range", self.scale_range, lo=0.1)
         _check_range("samples.light_intensity", self.light_intensity, lo=0.0)
+        if self.wall_share > 0 and self.label not in ("eq1_admissible", "eq1_nearest"):
+            raise ValueError(
+                f"samples.wall_share: {self.wall_share} needs samples.label eq1_admissible or "
+                f"eq1_nearest (samples.label: {self.label} has no label at a wall pose); set "
+                "samples.wall_share: 0"
+            )
         c = self.chunk_size
         if c is not None and (c > self.shard_size or self.shard_size % c):
             raise ValueError("samples.chunk_size must divide samples.shard_size (or be null)")

@@ -13,7 +13,7 @@ lower label).  Per object the result is one of
 
 Every record also keeps its ``optimum.ranked`` best-scoring views (``ranked``: view indices,
 object-frame positions and scores, best first), the candidates of ``samples.label:
-eq1_admissible`` (docs/admissible_labels.md).
+eq1_admissible`` and ``eq1_nearest`` (docs/admissible_labels.md).
 
 ``data/optima.json`` maps object id -> that record; ``plots/views/<object_id>.png`` shows the
 paper's Fig. 4 (3D scatter of view positions coloured by score plus the X-Y, X-Z, Y-Z
@@ -94,7 +94,9 @@ def find_optimum(
         return rec
     order = np.argsort(-scores, kind="stable")
     order = order[scores[order] > 0]
-    ranked = order[: cfg.ranked]  # samples.label: eq1_admissible's candidates, best first
+    ranked = order[
+        : cfg.ranked
+    ]  # samples.label: eq1_admissible's / eq1_nearest's candidates, best first
     rec["ranked"] = {
         "views": [int(k) for k in ranked],
         "positions": positions[ranked].tolist(),

@@ -34,6 +34,7 @@ class Stream(StrEnum):
     SAMPLES = "samples"  # one training sample's scene, camera and noise: (index, attempt)
     SAMPLES_APPEARANCE = "samples-appearance"  # its lights and colours: (index, attempt)
     SAMPLES_SCENE = "samples-scene"  # samples.label: scene's candidate views: (index, attempt[, k])
+    SAMPLES_WALL = "samples-wall"  # samples.wall_share: is this sample a wall pose? (index)
     SPLIT = "split"  # the train/val shard permutation (an item of SAMPLES)
     EVALUATE = "evaluate"  # one evaluation trial / declutter round / bootstrap
 

@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 import zarr
 
-from pipeline.config import ComputeConfig, OptimumConfig, load_params
-from pipeline.dataset.samples import admissible_optimum, generate_samples, label_optimum
+from pipeline.config import ComputeConfig, ConfigError, OptimumConfig, load_params
+from pipeline.dataset.samples import (
+    admissible_optimum,
+    at_wall,
+    generate_samples,
+    label_optimum,
+    split_indices,
+    wall_sample,
+)
 from pipeline.errors import MvpError
 from pipeline.geometry import best_position, yaw_quat
 from pipeline.optimum import bin_optimum, find_optimum
@@ -124,6 +131,97 @@ def test_admissible_samples_take_the_admissible_view_where_eq1_cannot(tmp_path, 
     with pytest.raises(MvpError, match="optimum_inadmissible"):
         generate_samples(eq1, optima, tmp_path / "e.zarr", tmp_path / "e.json", sync)
     assert not (tmp_path / "e.zarr").exists()  # nothing half-written
+
+
+def test_wall_share_draws_that_share_of_samples_at_wall_poses(tmp_path, params_file):
+    """samples.wall_share: the samples wall_sample() names are drawn where Eq. 1 carries the
+    optimum out of the region, the others where it does not; 0 leaves the store as it was."""
+    edge = [0.37, -0.26, 0.12]  # azimuth 55 deg of the tiny profile's +-60: out at some yaws
+    ranked = {"views": [0, 1], "positions": [edge, FRONT], "scores": [2.0, 1.0]}
+    kw = dict(
+        samples__count=24, samples__test_fraction=0.5, samples__label="eq1_nearest",
+        samples__max_draws=80,
+    )  # fmt: skip
+    wall_params = params_file(samples__wall_share=0.5, **kw)
+    params = load_params(wall_params)
+    optima = {
+        o.object_id: {"status": "ok", "position": edge, "ranked": ranked}
+        for o in build_catalog(params.objects)
+    }
+    want = np.array([wall_sample(params, i) for i in range(24)])
+    assert 0 < want.sum() < 24  # both kinds, from the stream's own draws
+    assert want.tolist() == [wall_sample(params, i) for i in range(24)]  # keyed, not stateful
+    sync = ComputeConfig(scheduler="synchronous")
+    summary = generate_samples(params, optima, tmp_path / "w.zarr", tmp_path / "w.json", sync)
+    assert summary["count"] == 24
+    root = zarr.open_group(str(tmp_path / "w.zarr"), mode="r")
+    lay = Layout.from_config(params.scene)
+    rec = next(iter(optima.values()))  # every object's record is the same
+    got = np.zeros(24, dtype=bool)
+    for split, idx in split_indices(params).items():
+        for i, pose in zip(idx, root[split]["obj_pose"][:], strict=True):
+            got[i] = at_wall(rec, pose.astype(float), params.views, lay)
+    np.testing.assert_array_equal(got, want)
+    # as drawn (share 0), the same indices fall at wall poses as the poses come: here 17 of 24,
+    # so the share is what moved them
+    free = load_params(params_file(**kw))
+    assert not any(wall_sample(free, i) for i in range(24))
+    generate_samples(free, optima, tmp_path / "f.zarr", tmp_path / "f.json", sync)
+    g = zarr.open_group(str(tmp_path / "f.zarr"), mode="r")
+    free_wall = np.zeros(24, dtype=bool)
+    for split, idx in split_indices(free).items():
+        for i, pose in zip(idx, g[split]["obj_pose"][:], strict=True):
+            free_wall[i] = at_wall(rec, pose.astype(float), free.views, lay)
+    assert free_wall.sum() == 17 and (free_wall != want).any()
+    # scripts/wall_errors.py splits a network's test error at those poses
+    _wall_errors_split_the_test_error(tmp_path, wall_params, params, want, optima)
+    with pytest.raises(ConfigError, match="samples.wall_share.*eq1_admissible or eq1_nearest"):
+        load_params(params_file(samples__wall_share=0.5))
+
+
+def _wall_errors_split_the_test_error(tmp_path, params_path, params, want, optima):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    import torch
+
+    from pipeline.dataset.loader import SamplesDataset, make_loader
+    from pipeline.inference import checkpoint_payload, load_model, params_hash
+    from pipeline.model.mvpnet import build_model
+    from pipeline.training import evaluate_split
+
+    spec = importlib.util.spec_from_file_location(
+        "wall_errors", Path(__file__).resolve().parents[1] / "scripts" / "wall_errors.py"
+    )
+    we = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(we)
+    torch.manual_seed(0)
+    net = build_model(params.model).eval()
+    ck = tmp_path / "m.pt"
+    payload = checkpoint_payload(
+        net, params.model, params.samples.n_points, params.samples.mask_size,
+        params_hash(params.model, params.train),
+    )  # fmt: skip
+    torch.save(payload, ck)
+    (tmp_path / "optima.json").write_text(json.dumps(optima))
+    out = tmp_path / "rows.json"
+    argv = ["--params", str(params_path), "--optima", str(tmp_path / "optima.json")]
+    store = tmp_path / "w.zarr"
+    assert we.main([*argv, "--run", f"w={ck}@{store}", "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())
+    test_idx = split_indices(params)["test"]
+    assert row["n"] == len(test_idx) == row["n_wall"] + row["n_elsewhere"]
+    assert row["n_wall"] == int(want[test_idx].sum())  # the poses the share put at the walls
+    assert 0 < row["n_wall"] < row["n"]
+    whole = (row["n_wall"] * row["wall_cm"] + row["n_elsewhere"] * row["elsewhere_cm"]) / row["n"]
+    assert row["all_cm"] == pytest.approx(whole, rel=1e-9)
+    lm = load_model(ck, trace=False)
+    loader = make_loader(SamplesDataset(store, "test", shuffle=False), 8)
+    want_cm = evaluate_split(lm.net, loader, 0.1, "cpu")["trans_err_cm"]
+    assert row["all_cm"] == pytest.approx(want_cm, rel=1e-6)  # metrics/train.json's measure
+    assert we.main([*argv, "--run", f"w={tmp_path / 'none.pt'}@{store}"]) == 2
+    assert we.main([*argv, "--run", "no-at-sign"]) == 2
 
 
 def test_label_jumps_measures_each_pick_from_the_clamped_optimum(params_file, tmp_path):

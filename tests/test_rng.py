@@ -42,7 +42,10 @@ def test_pinned_values():
 
 def test_stream_members_hash_as_their_old_strings():
     old = {"render", "score", "samples", "samples-appearance", "split", "evaluate"}
-    new = {"samples-scene"}  # session 27: samples.label: scene's candidate views
+    new = {
+        "samples-scene",  # session 27: samples.label: scene's candidate views
+        "samples-wall",  # session 35: samples.wall_share's choice of the wall-pose samples
+    }
     assert {s.value for s in Stream} == old | new
     for s in Stream:
         assert str(s) == s.value and stable_int(s, 1) == _old_render_stable_int(s.value, 1)

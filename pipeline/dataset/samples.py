@@ -287,8 +287,9 @@ def admissible_optimum(
     that is admissible (docs/admissible_labels.md)."""
     from pipeline.views import admissible
 
-    if pick not in ("best", "nearest"):
-        raise MvpError(f"admissible_optimum: pick must be best or nearest, not {pick!r}")
+    if pick not in ADMISSIBLE_PICKS.values():
+        picks = " or ".join(ADMISSIBLE_PICKS.values())
+        raise MvpError(f"admissible_optimum: pick must be {picks}, not {pick!r}")
     if rec.get("status") not in ("ok", "fallback"):
         return None
     if "ranked" not in rec:
@@ -385,8 +386,28 @@ def scene_best(cams: np.ndarray, scores: np.ndarray) -> np.ndarray | None:
     return cams[k, :3].copy() if scores[k] > 0.0 else None
 
 
+def at_wall(rec: dict[str, Any], pose: np.ndarray, views_cfg, layout) -> bool:
+    """Whether ``pose`` is a wall pose for the object of optima record ``rec``: Eq. 1 carries
+    its canonical optimum out of the admissible region there (the angular and distance ranges,
+    or the compartment's walls block the sight line), so ``samples.label: eq1`` rejects the
+    draw and ``eq1_admissible`` / ``eq1_nearest`` re-rank it."""
+    from pipeline.views import admissible
+
+    t = best_position(pose[:3], pose[3:], np.asarray(rec["position"], dtype=np.float64))
+    return not bool(admissible(t[None], pose[:3], views_cfg, layout)[0])
+
+
+def wall_sample(params: Params, index: int) -> bool:
+    """Whether sample ``index`` must be drawn at a wall pose (``samples.wall_share``; the others
+    must not be): a draw of its own stream, so the choice moves no other array's draws."""
+    share = params.samples.wall_share
+    return share > 0 and bool(item_rng(params.seed, Stream.SAMPLES_WALL, index).random() < share)
+
+
 def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) -> Draw:
-    """The sample at global ``index``: redraws until accepted (at most samples.max_draws)."""
+    """The sample at global ``index``: redraws until accepted (at most samples.max_draws).
+    With ``samples.wall_share`` a draw is also rejected (``wall_share``) when it is a wall pose
+    and the sample must not be one, or the other way round (:func:`wall_sample`)."""
     from pipeline.dataset.preprocess import preprocess_observation, resize_rgb
     from pipeline.sim.camera import Intrinsics, backproject
     from pipeline.sim.layout import Layout
@@ -397,6 +418,7 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
     K = Intrinsics.from_config(params.camera)
     rejected: Counter = Counter()
     n_obj = len(pool.objects)
+    want_wall = wall_sample(params, index)
     for attempt in range(cfg.max_draws):
         rng = item_rng(params.seed, Stream.SAMPLES, index, attempt)
         j = int(rng.integers(n_obj))
@@ -404,6 +426,11 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         obj = pool.objects[j]
         pose = object_pose(params, pool.rest[j], float(pool.levels[s_i]), obj, rng)
         if cfg.label in ADMISSIBLE_PICKS:
+            if cfg.wall_share > 0 and at_wall(optima[obj.object_id], pose, params.views, lay) != (
+                want_wall
+            ):
+                rejected["wall_share"] += 1
+                continue
             p_obj = admissible_optimum(
                 optima[obj.object_id], pose, params.views, lay, ADMISSIBLE_PICKS[cfg.label]
             )

@@ -1,0 +1,117 @@
+"""Where a network's test error lies: at the wall poses or elsewhere (docs/admissible_labels.md).
+
+A wall pose is one where Eq. 1 carries the object's canonical optimum out of the admissible
+region (``pipeline.dataset.samples.at_wall``): ``samples.label: eq1`` redraws it, and
+``eq1_admissible`` / ``eq1_nearest`` label it with another view. Elsewhere every label is Eq. 1's,
+so networks trained on different labels can be compared there on the same samples. For each
+``--run NAME=CHECKPOINT@STORE``, the checkpoint's translation error (cm, L2 of Δt, as
+``metrics/train.json``'s ``trans_err_cm``) on the store's test split, split into those two::
+
+    python scripts/wall_errors.py --params params.yaml [--optima data/optima.json] \\
+        --run default=models/mvpnet.pt@data/samples.zarr --run wall=m.pt@wall.zarr
+
+The store's labels are the ones judged, whatever labels the network was trained on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.config import load_params  # noqa: E402
+from pipeline.dataset.samples import at_wall  # noqa: E402
+from pipeline.errors import MvpError  # noqa: E402
+from pipeline.sim.layout import Layout  # noqa: E402
+
+
+def wall_mask(params, optima: dict, store: Path) -> np.ndarray:
+    """(N,) bool over the store's test split, in its stored order: the wall poses."""
+    import zarr
+
+    root = zarr.open_group(str(store), mode="r")
+    ids = root.attrs["object_ids"]
+    g = root["test"]
+    lay = Layout.from_config(params.scene)
+    poses = np.asarray(g["obj_pose"][:], dtype=np.float64)
+    out = np.zeros(len(poses), dtype=bool)
+    for i, (pose, j) in enumerate(zip(poses, g["object_index"][:], strict=True)):
+        rec = optima[ids[int(j)]]
+        if rec.get("status") in ("ok", "fallback"):
+            out[i] = at_wall(rec, pose, params.views, lay)
+    return out
+
+
+def test_errors(checkpoint: Path, store: Path) -> np.ndarray:
+    """(N,) translation errors (m) of the checkpoint over the store's test split, stored order."""
+    from pipeline.dataset.loader import SamplesDataset, make_loader
+    from pipeline.inference import load_model
+    from pipeline.training import predict_split
+
+    lm = load_model(checkpoint, trace=False)
+    loader = make_loader(SamplesDataset(store, "test", shuffle=False), 64)
+    dt_hat, _, dt, _ = predict_split(lm.net, loader, "cpu")
+    return np.linalg.norm(dt_hat - dt, axis=-1)
+
+
+def parse_run(text: str) -> tuple[str, Path, Path]:
+    name, sep, rest = text.partition("=")
+    ck, sep2, store = rest.partition("@")
+    if not (sep and sep2 and name and ck and store):
+        raise MvpError(f"--run {text!r}: write NAME=CHECKPOINT@STORE")
+    return name, Path(ck), Path(store)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    ap.add_argument("--optima", type=Path, default=Path("data/optima.json"))
+    ap.add_argument("--run", action="append", required=True, help="NAME=CHECKPOINT@STORE")
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    a = ap.parse_args(argv)
+    try:
+        params = load_params(a.params)
+        if not a.optima.is_file():
+            raise MvpError(f"{a.optima}: no optima; run `dvc repro optimum`")
+        optima = json.loads(a.optima.read_text())
+        runs = [parse_run(r) for r in a.run]
+        for _, ck, store in runs:  # every input checked before the first run's work
+            if not store.exists():
+                raise MvpError(f"{store}: no samples store; write one with `mvp samples`")
+            if not ck.is_file():
+                raise MvpError(f"{ck}: no checkpoint; train one with `mvp train`")
+        rows = []
+        for name, ck, store in runs:
+            err = 100 * test_errors(ck, store)
+            wall = wall_mask(params, optima, store)
+            row = {"run": name, "samples": str(store), "n": len(err), "all_cm": float(err.mean())}
+            for key, m in (("wall", wall), ("elsewhere", ~wall)):
+                row[f"n_{key}"] = int(m.sum())
+                row[f"{key}_cm"] = float(err[m].mean()) if m.any() else float("nan")
+                row[f"{key}_median_cm"] = float(np.median(err[m])) if m.any() else float("nan")
+            rows.append(row)
+    except MvpError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(
+        "| run | test samples | all (cm) | wall poses: n, mean (median) | elsewhere: n, mean (median) |"
+    )
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['run']} | {r['samples']} ({r['n']}) | {r['all_cm']:.2f} | "
+            f"{r['n_wall']}, {r['wall_cm']:.2f} ({r['wall_median_cm']:.2f}) | "
+            f"{r['n_elsewhere']}, {r['elsewhere_cm']:.2f} ({r['elsewhere_median_cm']:.2f}) |"
+        )
+    if a.json is not None:
+        a.json.write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -60,7 +60,15 @@ SHARES = (
     Share("eq1_nearest", "6k, seed 0", "metrics/nearest/results.json", "optimized"),
     Share("eq1_nearest", "6k, seed 1", "metrics/nearest/results_s1.json", "optimized"),
     Share("eq1_nearest", "11k small, seed 0", "metrics/nearest11k/results.json", "optimized"),
+    Share("eq1_nearest", "6k, half at wall poses", "metrics/wall/results.json", "optimized"),
 )  # fmt: skip
+
+
+def _marker(s: Share) -> str:
+    """The figure's marker: the label, or the network's samples (6000, 11 000, a wall share)."""
+    if s.method != "optimized":
+        return "D"
+    return "^" if "small" in s.label else ("s" if "wall" in s.label else "o")
 
 
 @functools.cache  # the headline is every row's reference: read it once (never mutated)
@@ -113,7 +121,7 @@ def plot(rows: list[tuple[Share, dict]], out: Path) -> None:
                 is_label = s.method != "optimized"
                 kw = dict(
                     color="black" if is_label else "tab:blue",
-                    marker="D" if is_label else ("^" if "small" in s.label else "o"),
+                    marker=_marker(s),
                     markersize=8 if is_label else 6,
                     mfc="white" if is_label else "tab:blue",
                     linestyle="none",
@@ -131,6 +139,10 @@ def plot(rows: list[tuple[Share, dict]], out: Path) -> None:
         plt.Line2D(
             [], [], color="tab:blue", marker="^", ls="none",
             label="network, 11 000 samples, 512 points, 64² mask",
+        ),
+        plt.Line2D(
+            [], [], color="tab:blue", marker="s", ls="none",
+            label="network, 6000 samples, half at wall poses",
         ),
         plt.Line2D([], [], color="grey", ls="--", label="issue 15's 80 %"),
     ]  # fmt: skip

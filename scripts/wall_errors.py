@@ -90,10 +90,10 @@ def main(argv: list[str] | None = None) -> int:
             err = 100 * test_errors(ck, store)
             wall = wall_mask(params, optima, store)
             row = {"run": name, "samples": str(store), "n": len(err), "all_cm": float(err.mean())}
-            for key, m in (("wall", wall), ("elsewhere", ~wall)):
+            for key, m in (("wall", wall), ("elsewhere", ~wall)):  # None: no such pose
                 row[f"n_{key}"] = int(m.sum())
-                row[f"{key}_cm"] = float(err[m].mean()) if m.any() else float("nan")
-                row[f"{key}_median_cm"] = float(np.median(err[m])) if m.any() else float("nan")
+                row[f"{key}_cm"] = float(err[m].mean()) if m.any() else None
+                row[f"{key}_median_cm"] = float(np.median(err[m])) if m.any() else None
             rows.append(row)
     except MvpError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -102,11 +102,16 @@ def main(argv: list[str] | None = None) -> int:
         "| run | test samples | all (cm) | wall poses: n, mean (median) | elsewhere: n, mean (median) |"
     )
     print("|---|---|---|---|---|")
+
+    def cell(r: dict, key: str) -> str:
+        if r[f"{key}_cm"] is None:
+            return "0, —"
+        return f"{r[f'n_{key}']}, {r[f'{key}_cm']:.2f} ({r[f'{key}_median_cm']:.2f})"
+
     for r in rows:
         print(
             f"| {r['run']} | {r['samples']} ({r['n']}) | {r['all_cm']:.2f} | "
-            f"{r['n_wall']}, {r['wall_cm']:.2f} ({r['wall_median_cm']:.2f}) | "
-            f"{r['n_elsewhere']}, {r['elsewhere_cm']:.2f} ({r['elsewhere_median_cm']:.2f}) |"
+            f"{cell(r, 'wall')} | {cell(r, 'elsewhere')} |"
         )
     if a.json is not None:
         a.json.write_text(json.dumps(rows, indent=2) + "\n")

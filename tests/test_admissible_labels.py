@@ -175,6 +175,10 @@ def test_wall_share_draws_that_share_of_samples_at_wall_poses(tmp_path, params_f
     assert free_wall.sum() == 17 and (free_wall != want).any()
     # scripts/wall_errors.py splits a network's test error at those poses
     _wall_errors_split_the_test_error(tmp_path, wall_params, params, want, optima)
+    few = load_params(params_file(**{**kw, "samples__max_draws": 1, "samples__wall_share": 0.5}))
+    with pytest.raises(MvpError, match=r"most for samples.wall_share .*raise samples.max_draws"):
+        generate_samples(few, optima, tmp_path / "x.zarr", tmp_path / "x.json", sync)
+    assert not (tmp_path / "x.zarr").exists()  # nothing half-written
     with pytest.raises(ConfigError, match="samples.wall_share.*eq1_admissible or eq1_nearest"):
         load_params(params_file(samples__wall_share=0.5))
 

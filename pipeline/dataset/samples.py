@@ -504,6 +504,14 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         return Draw(
             m_small, p_small, dt, dq, cam, pose, p_obj, j, rejected, rgb, scene_dt, scene_score
         )
+    if rejected["wall_share"] > cfg.max_draws // 2:  # mostly the share's own redraws
+        kind = "at" if want_wall else "away from"
+        raise MvpError(
+            f"samples: sample {index} was rejected {cfg.max_draws} times ({dict(rejected)}), "
+            f"most for samples.wall_share ({cfg.wall_share}: it must be drawn {kind} a wall "
+            "pose); raise samples.max_draws (a wall pose is about 1 in 5.5 free draws on the "
+            "default objects) or lower samples.wall_share"
+        )
     raise MvpError(
         f"samples: sample {index} was rejected {cfg.max_draws} times ({dict(rejected)}); "
         "check views.* against the optima (plots/views/) or raise samples.max_draws"

@@ -94,9 +94,8 @@ def find_optimum(
         return rec
     order = np.argsort(-scores, kind="stable")
     order = order[scores[order] > 0]
-    ranked = order[
-        : cfg.ranked
-    ]  # samples.label: eq1_admissible's / eq1_nearest's candidates, best first
+    # samples.label: eq1_admissible's and eq1_nearest's candidates, best first
+    ranked = order[: cfg.ranked]
     rec["ranked"] = {
         "views": [int(k) for k in ranked],
         "positions": positions[ranked].tolist(),

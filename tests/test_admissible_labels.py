@@ -135,7 +135,7 @@ def test_admissible_samples_take_the_admissible_view_where_eq1_cannot(tmp_path, 
 
 def test_wall_share_draws_that_share_of_samples_at_wall_poses(tmp_path, params_file):
     """samples.wall_share: the samples wall_sample() names are drawn where Eq. 1 carries the
-    optimum out of the region, the others where it does not; 0 leaves the store as it was."""
+    optimum out of the region, the others where it does not; at 0 it names none."""
     edge = [0.37, -0.26, 0.12]  # azimuth 55 deg of the tiny profile's +-60: out at some yaws
     ranked = {"views": [0, 1], "positions": [edge, FRONT], "scores": [2.0, 1.0]}
     kw = dict(
@@ -162,8 +162,8 @@ def test_wall_share_draws_that_share_of_samples_at_wall_poses(tmp_path, params_f
         for i, pose in zip(idx, root[split]["obj_pose"][:], strict=True):
             got[i] = at_wall(rec, pose.astype(float), params.views, lay)
     np.testing.assert_array_equal(got, want)
-    # as drawn (share 0), the same indices fall at wall poses as the poses come: here 17 of 24,
-    # so the share is what moved them
+    # share 0: the poses fall as drawn, 17 of 24 at the walls here, so the pattern above is
+    # the share's doing
     free = load_params(params_file(**kw))
     assert not any(wall_sample(free, i) for i in range(24))
     generate_samples(free, optima, tmp_path / "f.zarr", tmp_path / "f.json", sync)

@@ -59,6 +59,18 @@ def test_errors(checkpoint: Path, store: Path) -> np.ndarray:
     return np.linalg.norm(dt_hat - dt, axis=-1)
 
 
+def paired_difference(
+    a: np.ndarray, b: np.ndarray, resamples: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
+    """mean(b - a) over the same samples, with a percentile-bootstrap 95 % interval (samples
+    resampled with replacement, the same indices for both, as ``pipeline.metrics`` pairs
+    trials)."""
+    d = np.asarray(b, dtype=np.float64) - np.asarray(a, dtype=np.float64)
+    idx = np.random.default_rng(seed).integers(0, len(d), size=(resamples, len(d)))
+    lo, hi = np.percentile(d[idx].mean(axis=1), [2.5, 97.5])
+    return float(d.mean()), float(lo), float(hi)
+
+
 def parse_run(text: str) -> tuple[str, Path, Path]:
     name, sep, rest = text.partition("=")
     ck, sep2, store = rest.partition("@")
@@ -72,7 +84,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--params", type=Path, default=Path("params.yaml"))
     ap.add_argument("--optima", type=Path, default=Path("data/optima.json"))
     ap.add_argument("--run", action="append", required=True, help="NAME=CHECKPOINT@STORE")
-    ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows and pairs here")
+    ap.add_argument(
+        "--paired",
+        action="append",
+        default=[],
+        help="A,B: two run names; on every store both ran on, B's error minus A's, paired over "
+        "the same samples, at the wall poses and elsewhere (95 %% bootstrap interval)",
+    )
     a = ap.parse_args(argv)
     try:
         params = load_params(a.params)
@@ -80,21 +99,39 @@ def main(argv: list[str] | None = None) -> int:
             raise MvpError(f"{a.optima}: no optima; run `dvc repro optimum`")
         optima = json.loads(a.optima.read_text())
         runs = [parse_run(r) for r in a.run]
+        pairs = [tuple(p.split(",")) for p in a.paired]
+        for p in pairs:
+            if len(p) != 2 or not all(x in {r[0] for r in runs} for x in p):
+                raise MvpError(f"--paired {','.join(p)}: write A,B with two --run names")
         for _, ck, store in runs:  # every input checked before the first run's work
             if not store.exists():
                 raise MvpError(f"{store}: no samples store; write one with `mvp samples`")
             if not ck.is_file():
                 raise MvpError(f"{ck}: no checkpoint; train one with `mvp train`")
-        rows = []
+        rows, errs = [], {}
         for name, ck, store in runs:
             err = 100 * test_errors(ck, store)
             wall = wall_mask(params, optima, store)
+            errs[(name, str(store))] = (err, wall)
             row = {"run": name, "samples": str(store), "n": len(err), "all_cm": float(err.mean())}
             for key, m in (("wall", wall), ("elsewhere", ~wall)):  # None: no such pose
                 row[f"n_{key}"] = int(m.sum())
                 row[f"{key}_cm"] = float(err[m].mean()) if m.any() else None
                 row[f"{key}_median_cm"] = float(np.median(err[m])) if m.any() else None
             rows.append(row)
+        paired = []
+        for pa, pb in pairs:
+            for (name, store), (err_b, wall) in errs.items():
+                if name != pb or (pa, store) not in errs:
+                    continue
+                err_a = errs[(pa, store)][0]
+                for key, m in (("wall", wall), ("elsewhere", ~wall)):
+                    if m.any():
+                        d, lo, hi = paired_difference(err_a[m], err_b[m])
+                        paired.append(
+                            {"a": pa, "b": pb, "samples": store, "poses": key,
+                             "n": int(m.sum()), "diff_cm": d, "low": lo, "high": hi}
+                        )  # fmt: skip
     except MvpError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -113,8 +150,13 @@ def main(argv: list[str] | None = None) -> int:
             f"| {r['run']} | {r['samples']} ({r['n']}) | {r['all_cm']:.2f} | "
             f"{cell(r, 'wall')} | {cell(r, 'elsewhere')} |"
         )
+    for p in paired:
+        print(
+            f"{p['b']} − {p['a']} on {p['samples']}, {p['poses']} ({p['n']}): "
+            f"{p['diff_cm']:+.2f} cm [{p['low']:+.2f}, {p['high']:+.2f}]"
+        )
     if a.json is not None:
-        a.json.write_text(json.dumps(rows, indent=2) + "\n")
+        a.json.write_text(json.dumps({"rows": rows, "paired": paired}, indent=2) + "\n")
     return 0
 
 

@@ -212,8 +212,19 @@ def _wall_errors_split_the_test_error(tmp_path, params_path, params, want, optim
     out = tmp_path / "rows.json"
     argv = ["--params", str(params_path), "--optima", str(tmp_path / "optima.json")]
     store = tmp_path / "w.zarr"
-    assert we.main([*argv, "--run", f"w={ck}@{store}", "--json", str(out)]) == 0
-    (row,) = json.loads(out.read_text())
+    torch.manual_seed(1)
+    net2 = build_model(params.model).eval()
+    ck2 = tmp_path / "m2.pt"
+    torch.save({**payload, "state_dict": net2.state_dict()}, ck2)
+    runs = ["--run", f"w={ck}@{store}", "--run", f"w2={ck2}@{store}", "--paired", "w,w2"]
+    assert we.main([*argv, *runs, "--json", str(out)]) == 0
+    got = json.loads(out.read_text())
+    row, row2 = got["rows"]
+    for p in got["paired"]:  # w2 - w over the same samples, at each kind of pose
+        key = p["poses"]
+        assert p["n"] == row[f"n_{key}"] and p["low"] <= p["diff_cm"] <= p["high"]
+        assert p["diff_cm"] == pytest.approx(row2[f"{key}_cm"] - row[f"{key}_cm"], abs=1e-9)
+    assert sorted(p["poses"] for p in got["paired"]) == ["elsewhere", "wall"]
     test_idx = split_indices(params)["test"]
     assert row["n"] == len(test_idx) == row["n_wall"] + row["n_elsewhere"]
     assert row["n_wall"] == int(want[test_idx].sum())  # the poses the share put at the walls
@@ -226,6 +237,7 @@ def _wall_errors_split_the_test_error(tmp_path, params_path, params, want, optim
     assert row["all_cm"] == pytest.approx(want_cm, rel=1e-6)  # metrics/train.json's measure
     assert we.main([*argv, "--run", f"w={tmp_path / 'none.pt'}@{store}"]) == 2
     assert we.main([*argv, "--run", "no-at-sign"]) == 2
+    assert we.main([*argv, "--run", f"w={ck}@{store}", "--paired", "w,x"]) == 2
 
 
 def test_label_jumps_measures_each_pick_from_the_clamped_optimum(params_file, tmp_path):

@@ -108,10 +108,12 @@ def main(argv: list[str] | None = None) -> int:
                 raise MvpError(f"{store}: no samples store; write one with `mvp samples`")
             if not ck.is_file():
                 raise MvpError(f"{ck}: no checkpoint; train one with `mvp train`")
-        rows, errs = [], {}
+        rows, errs, walls = [], {}, {}
         for name, ck, store in runs:
             err = 100 * test_errors(ck, store)
-            wall = wall_mask(params, optima, store)
+            if str(store) not in walls:  # a store's poses are the same for every run on it
+                walls[str(store)] = wall_mask(params, optima, store)
+            wall = walls[str(store)]
             errs[(name, str(store))] = (err, wall)
             row = {"run": name, "samples": str(store), "n": len(err), "all_cm": float(err.mean())}
             for key, m in (("wall", wall), ("elsewhere", ~wall)):  # None: no such pose

@@ -115,10 +115,18 @@ def map_items(
             client.run(quiet_heartbeat_at_close)
         futures = client.map(fn, items, pure=False, retries=1)
         index = {f.key: i for i, f in enumerate(futures)}
+        pending = as_completed(futures)
+        # A future the client still holds keeps its task on the worker: the result and the
+        # task's own arguments (each item a fresh copy there, ~3 MB for an evaluation trial's
+        # job).  Held to the end, they grew each worker by gigabytes over a few thousand trials
+        # until dask paused it, with nothing logged (docs/architecture.md, "Parallel maps").
+        # Each future is dropped once its result is here.
+        del futures
         results: list[Any] = [None] * len(items)
         with tqdm(total=len(items), desc=desc, disable=not progress) as bar:
-            for fut in as_completed(futures):
+            for fut in pending:
                 results[index[fut.key]] = fut.result()
+                fut.release()
                 bar.update()
         return results
     finally:

@@ -64,3 +64,24 @@ def test_the_close_filter_drops_only_the_heartbeat_message(caplog):
         ]
     finally:
         log.filters[:] = before
+
+
+def _tasks_held(item: tuple) -> int:
+    """How many tasks the worker running this one still holds (its own included)."""
+    import time
+
+    from distributed import get_worker
+
+    time.sleep(0.02)  # a task's length, so the client's releases keep up as in a real stage
+    return len(get_worker().state.tasks)
+
+
+def test_local_workers_forget_each_task_once_its_result_is_back():
+    """A finished task the client still refers to stays on its worker with its arguments. An
+    evaluation's trial carries its ~3 MB job, so 4000 trials per group grew each worker to
+    9.9 GB until dask paused it (session 36). The map drops each future as its result arrives."""
+    payload = bytes(256 * 1024)  # the same object in every item, a copy of it on the worker each
+    items = [(payload, i) for i in range(120)]
+    got = map_items(_tasks_held, items, ComputeConfig(scheduler="local", workers=2), progress=False)
+    assert len(got) == 120
+    assert max(got[-40:]) <= 10, got  # holding every finished task: 60 by the end

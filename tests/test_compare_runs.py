@@ -152,3 +152,57 @@ def test_the_script_prints_the_share_table(setup, tmp_path, monkeypatch, capsys)
     )
     assert f"| antipodal | similar | {sh.diff:.0f} [{sh.low:.0f}, {sh.high:.0f}] | {n} |" in out
     assert "| antipodal | similar | — (A did not run label) | 0 |" in out
+
+
+_SHARE_SPEC = importlib.util.spec_from_file_location(
+    "share_by_trials", Path(__file__).resolve().parents[1] / "scripts" / "share_by_trials.py"
+)
+share_by_trials = importlib.util.module_from_spec(_SHARE_SPEC)
+_SHARE_SPEC.loader.exec_module(share_by_trials)
+
+
+def _oracle_trials(n: int) -> list:
+    rng = np.random.default_rng(5)
+    out = []
+    for t in range(n):
+        base = int(rng.integers(0, 4))
+        opt = min(5, base + int(rng.integers(0, 2)))
+        orc = min(5, base + int(rng.integers(0, 3)))
+        out.append(_trial("similar", t, {"initial": base, "optimized": opt, "oracle": orc}))
+    return out
+
+
+def test_share_by_trials_prefixes_are_the_shorter_runs(setup, tmp_path):  # noqa: F811
+    """Each prefix's share and gains are what mvp results reports on that many trials."""
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    trials = _oracle_trials(240)
+    full = json.loads(json.dumps(finite(ev.aggregate(trials, [], p))))
+    both = share_by_trials.by_trials(full, [60, 240], bootstrap=500)
+    share_by_trials.plot(both, tmp_path / "fig.png", "optimized", "oracle", 80.0)
+    assert (tmp_path / "fig.png").stat().st_size > 10_000
+    res = both["similar"]
+    for row in res["rows"]:
+        n = row["trials"]
+        short = ev.aggregate(trials[:n], [], p)["ci"]["antipodal"]["similar"]
+        assert row["paired"] == n
+        assert row["share"][0] == pytest.approx(short["share_oracle"]["share"])
+        assert row["optimized_gain"][0] == pytest.approx(short["optimized"]["sr5"]["diff"])
+        assert row["oracle_gain"][0] == pytest.approx(short["oracle"]["sr5"]["diff"])
+        assert row["share"][1] < row["share"][0] < row["share"][2]
+    w = [r["share"][2] - r["share"][1] for r in res["rows"]]
+    assert w[1] < w[0]  # four times the trials: a narrower interval
+    assert res["needed_for_half_width"] == int(np.ceil(240 * (w[1] / 2 / 10.0) ** 2))
+    with pytest.raises(MvpError, match="has 240 trials"):
+        share_by_trials.by_trials(full, [241])
+
+
+def test_share_by_trials_skips_trials_a_method_did_not_run(setup):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    trials = _oracle_trials(120)
+    for t in (3, 50):  # the oracle did not apply there
+        del trials[t].views["oracle"]
+    run = json.loads(json.dumps(finite(ev.aggregate(trials, [], p))))
+    (row,) = share_by_trials.by_trials(run, [120], bootstrap=200)["similar"]["rows"]
+    want = ev.aggregate(trials, [], p)["ci"]["antipodal"]["similar"]["share_oracle"]
+    assert row["paired"] == 118 == want["trials"]
+    assert row["share"][0] == pytest.approx(want["share"])

@@ -12,8 +12,9 @@ points would need at the 1/√n rate::
         [--method optimized] [--ref oracle] [--detector antipodal] \\
         [--json OUT.json] [--plot OUT.png]
 
-The bootstrap draws its own resamples, so the 400-trial interval differs from the headline's in
-its last digit or so, not in its counts.
+The bootstrap draws its own resamples, so an interval's bounds differ from those ``mvp results``
+printed for the same trials by a point or two (the headline's novel share: [20, 113] here,
+[22, 112] there); the point values are the same.
 """
 
 from __future__ import annotations

@@ -157,6 +157,7 @@ def plot(res: dict, path: Path, method: str, ref: str, target: float | None) -> 
     for ax in axes:
         ax.set_xticks(ns, [str(n) for n in ns])
         ax.minorticks_off()
+        ax.tick_params(axis="x", labelrotation=45, labelsize=8)
     fig.suptitle(
         "an unbounded interval (a reference gain not above zero) is left undrawn", fontsize=8
     )

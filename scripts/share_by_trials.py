@@ -29,6 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.errors import MvpError  # noqa: E402
+from pipeline.evaluation.aggregate import finite  # noqa: E402  (inf bounds -> None for JSON)
 from pipeline.metrics import TrialCounts, paired_bootstrap, paired_share  # noqa: E402
 
 
@@ -56,12 +57,6 @@ def _prefix(cs: list[tuple[np.ndarray, np.ndarray]], n: int, top_n: int) -> list
     """The first n trials, less those where a method did not apply (as mvp results pairs)."""
     ok = np.all([c5[:n] >= 0 for _, c5 in cs], axis=0)
     return [TrialCounts(c1[:n][ok], c5[:n][ok], top_n) for c1, c5 in cs]
-
-
-def _finite(v: float) -> float | None:
-    """A bound, or None where the interval is unbounded (a reference gain indistinguishable
-    from zero in some resamples; JSON has no infinity)."""
-    return float(v) if np.isfinite(v) else None
 
 
 def by_trials(
@@ -96,9 +91,7 @@ def by_trials(
                     "paired": len(b.c5),
                     f"{method}_gain": [gm.diff, gm.low, gm.high],
                     f"{ref}_gain": [gr.diff, gr.low, gr.high],
-                    "share": None
-                    if sh is None
-                    else [_finite(v) for v in (sh.diff, sh.low, sh.high)],
+                    "share": None if sh is None else finite([sh.diff, sh.low, sh.high]),
                 }
             )
         last = rows[-1]["share"]

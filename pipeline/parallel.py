@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
@@ -56,6 +57,31 @@ def quiet_heartbeat_at_close() -> bool:
     log = logging.getLogger("distributed.worker")
     if not any(isinstance(f, _DropHeartbeatAtClose) for f in log.filters):
         log.addFilter(_DropHeartbeatAtClose())
+    return True
+
+
+#: the logger dask's memory manager warns on when it pauses a worker at
+#: ``distributed.worker.memory.pause`` (80 % of its memory limit) and when it resumes it.  A local
+#: cluster's ``silence_logs=ERROR`` hides those warnings, and a paused worker runs nothing: the map
+#: then waits with no word said (session 36's hang, docs/architecture.md, "Parallel maps").
+MEMORY_LOG = "distributed.worker.memory"
+
+
+class _MemoryHandler(logging.StreamHandler):
+    """Prints :data:`MEMORY_LOG`'s warnings to stderr, past the cluster's silenced handlers."""
+
+
+def warn_memory_pauses() -> bool:
+    """Print :data:`MEMORY_LOG`'s warnings from this process (run on each local worker;
+    idempotent).  Returns whether the handler is in place."""
+    log = logging.getLogger(MEMORY_LOG)
+    if not any(isinstance(h, _MemoryHandler) for h in log.handlers):
+        handler = _MemoryHandler(sys.stderr)
+        handler.setLevel(logging.WARNING)
+        handler.setFormatter(
+            logging.Formatter("%(asctime)s - %(name)s - %(levelname)s - %(message)s")
+        )
+        log.addHandler(handler)
     return True
 
 
@@ -113,6 +139,7 @@ def map_items(
         client.run(set_worker_env)
         if cluster is not None:  # a tcp:// cluster's logs are its owner's
             client.run(quiet_heartbeat_at_close)
+            client.run(warn_memory_pauses)
         futures = client.map(fn, items, pure=False, retries=1)
         index = {f.key: i for i, f in enumerate(futures)}
         pending = as_completed(futures)

@@ -85,3 +85,42 @@ def test_local_workers_forget_each_task_once_its_result_is_back():
     got = map_items(_tasks_held, items, ComputeConfig(scheduler="local", workers=2), progress=False)
     assert len(got) == 120
     assert max(got[-40:]) <= 10, got  # holding every finished task: 60 by the end
+
+
+def _log_memory_pause(_: int) -> int:
+    """Log what dask's memory manager logs when it pauses this worker; returns the pid."""
+    import logging
+
+    from pipeline.parallel import MEMORY_LOG
+
+    logging.getLogger(MEMORY_LOG).warning(
+        "Worker is at 81%% memory usage. Pausing worker.  Process memory: %s", "9.9 GiB"
+    )
+    return os.getpid()
+
+
+def test_local_workers_print_a_memory_pause(capfd):
+    """A paused worker runs nothing, so the map waits. The local cluster silences its workers'
+    logs below ERROR; the pause warning must still reach the terminal (session 36's silent hang)."""
+    got = map_items(
+        _log_memory_pause, [0, 1], ComputeConfig(scheduler="local", workers=2), progress=False
+    )
+    err = capfd.readouterr().err
+    assert os.getpid() not in got, "the warning was logged in this process, not a worker"
+    assert "distributed.worker.memory - WARNING - Worker is at 81% memory usage. Pausing" in err, err
+
+
+def test_the_memory_handler_is_added_once():
+    import logging
+
+    from pipeline.parallel import MEMORY_LOG, _MemoryHandler, warn_memory_pauses
+
+    log = logging.getLogger(MEMORY_LOG)
+    before = list(log.handlers)
+    try:
+        assert warn_memory_pauses() and warn_memory_pauses()  # idempotent
+        added = [h for h in log.handlers if h not in before]
+        assert len(added) == 1 and isinstance(added[0], _MemoryHandler)
+        assert added[0].level == logging.WARNING
+    finally:
+        log.handlers[:] = before

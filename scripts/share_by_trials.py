@@ -8,9 +8,13 @@ gain the method realises (``metrics.paired_share``, the interval ``mvp results``
 first n trials; and from the longest prefix, the trials a share interval of ±``--half-width``
 points would need at the 1/√n rate::
 
-    python scripts/share_by_trials.py RUN.json --n 400,800,1600,4000 \\
+    python scripts/share_by_trials.py RUN.json [MORE.json ...] --n 400,800,1600,4000 \\
         [--method optimized] [--ref oracle] [--detector antipodal] \\
         [--json OUT.json] [--plot OUT.png]
+
+Several runs are joined trial by trial first: a run of N trials and its continuation
+(``mvp results --first-trial N``, on the same params, model and optima) read as one longer run.
+Their trial numbers must not overlap, and together they must be 0..n-1.
 
 The bootstrap draws its own resamples, so an interval's bounds differ from those ``mvp results``
 printed for the same trials by a point or two (the headline's novel share: [20, 113] here,
@@ -51,6 +55,41 @@ def counts(run: dict, det: str, group: str, method: str) -> tuple[np.ndarray, np
         for k in ("c1", "c5")
     )
     return c1, c5
+
+
+def join(runs: list[dict]) -> dict:
+    """The per-trial counts of several runs of the same trials' series as one run's: trials
+    0..N-1 and their continuation ``--first-trial N``.  Detectors, groups and methods must match;
+    a trial in two runs is an error (the same trial twice would narrow the interval falsely)."""
+    if len(runs) == 1:
+        return runs[0]
+    out: dict = {}
+    first = runs[0]["per_trial"]
+    for det, groups in first.items():
+        out[det] = {}
+        for group, t in groups.items():
+            merged = {"trial": [], "object": [], "c1": {m: [] for m in t["c1"]}, "c5": {}}
+            merged["c5"] = {m: [] for m in t["c5"]}
+            for k, run in enumerate(runs):
+                try:
+                    u = run["per_trial"][det][group]
+                except KeyError:
+                    raise MvpError(f"run {k + 1}: no per_trial counts for {det}/{group}") from None
+                if sorted(u["c5"]) != sorted(merged["c5"]):
+                    raise MvpError(
+                        f"run {k + 1}: {det}/{group} has methods {sorted(u['c5'])}, run 1 has "
+                        f"{sorted(merged['c5'])}; join runs of the same --methods"
+                    )
+                merged["trial"] += u["trial"]
+                merged["object"] += u["object"]
+                for key in ("c1", "c5"):
+                    for m in merged[key]:
+                        merged[key][m] += u[key][m]
+            seen = np.asarray(merged["trial"])
+            if len(np.unique(seen)) != len(seen):
+                raise MvpError(f"{det}/{group}: the runs share trials; join disjoint ranges")
+            out[det][group] = merged
+    return {"per_trial": out}
 
 
 def _prefix(cs: list[tuple[np.ndarray, np.ndarray]], n: int, top_n: int) -> list[TrialCounts]:
@@ -162,7 +201,12 @@ def plot(res: dict, path: Path, method: str, ref: str, target: float | None) -> 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run", type=Path, help="metrics JSON of mvp results (with per_trial counts)")
+    ap.add_argument(
+        "run",
+        type=Path,
+        nargs="+",
+        help="metrics JSON of mvp results (with per_trial counts); several: joined trial by trial",
+    )
     ap.add_argument("--n", required=True, help="comma-separated prefix lengths, e.g. 400,4000")
     ap.add_argument("--method", default="optimized")
     ap.add_argument("--ref", default="oracle")
@@ -178,7 +222,7 @@ def main() -> None:
         ns = sorted({int(v) for v in args.n.split(",") if v.strip()})
     except ValueError:
         raise MvpError(f"--n {args.n!r}: give comma-separated integers, e.g. 400,4000") from None
-    run = json.loads(args.run.read_text())
+    run = join([json.loads(path.read_text()) for path in args.run])
     res = by_trials(
         run,
         ns,

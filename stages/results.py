@@ -33,6 +33,15 @@ def results(
         int | None,
         typer.Option(help="override results.cgn_trials (Contact-GraspNet's trials; 0 = off)"),
     ] = None,
+    first_trial: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="the first trial's index: run trials FIRST .. FIRST+trials-1 per group, the "
+            "continuation of a run that stopped at FIRST (join them with "
+            "scripts/share_by_trials.py)",
+        ),
+    ] = 0,
     methods: Annotated[
         str | None,
         typer.Option(
@@ -59,7 +68,9 @@ def results(
     opt = read_optima(optima)
     offset = world_mean_offset(samples)
     chosen = None if methods is None else tuple(m.strip() for m in methods.split(",") if m.strip())
-    m, res, p = evaluate_results(p, checkpoint, opt, compute, world_offset=offset, methods=chosen)
+    m, res, p = evaluate_results(
+        p, checkpoint, opt, compute, world_offset=offset, methods=chosen, first_trial=first_trial
+    )
     write_outputs(m, res, p, metrics, report, plots, title="Results")
     echo_summary(m, p, "results", f"{metrics}, {report}, {plots}")
 

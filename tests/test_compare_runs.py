@@ -206,3 +206,24 @@ def test_share_by_trials_skips_trials_a_method_did_not_run(setup):  # noqa: F811
     want = ev.aggregate(trials, [], p)["ci"]["antipodal"]["similar"]["share_oracle"]
     assert row["paired"] == 118 == want["trials"]
     assert row["share"][0] == pytest.approx(want["share"])
+
+
+def test_share_by_trials_joins_a_run_and_its_continuation(setup):  # noqa: F811
+    """Trials 0..149 and a --first-trial 150 run read as the 240-trial run; overlaps refused."""
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    trials = _oracle_trials(240)
+
+    def run(ts):
+        return json.loads(json.dumps(finite(ev.aggregate(ts, [], p))))
+
+    whole = share_by_trials.by_trials(run(trials), [100, 240], bootstrap=300)
+    # the continuation first: order of the files does not matter
+    parts = share_by_trials.join([run(trials[150:]), run(trials[:150])])
+    assert share_by_trials.by_trials(parts, [100, 240], bootstrap=300) == whole
+    with pytest.raises(MvpError, match="share trials"):
+        share_by_trials.join([run(trials[:150]), run(trials[100:])])
+    with pytest.raises(MvpError, match="trials are not 0..n-1"):
+        share_by_trials.by_trials(run(trials[150:]), [10])
+    fewer = [_trial("similar", t, {"initial": 1, "optimized": 2}) for t in range(150, 160)]
+    with pytest.raises(MvpError, match="same --methods"):
+        share_by_trials.join([run(trials[:150]), run(fewer)])

@@ -422,6 +422,39 @@ def test_results_command_on_the_tiny_profile(tmp_path, params_file):
     assert not out2.exists()
 
 
+def test_results_first_trial_continues_a_shorter_run(tmp_path, params_file):
+    """--first-trial N runs trials N.. : the very outcomes of those trials in one longer run, so
+    a run that stopped (or a second machine) extends it; scripts/share_by_trials.py joins them."""
+    from stages.cli import app
+
+    params = params_file(results__oracle_views=2, results__bootstrap=100, evaluate__trials=80)
+    p, ck, optima, samples = stage_inputs(tmp_path, params)
+    base = ["results", "--checkpoint", str(ck), "--optima", str(optima), "--samples", str(samples)]
+    base += ["--params", str(params), "--cgn-trials", "0", "--methods", "initial,optimized"]
+
+    def run(name: str, *extra: str) -> dict:
+        out = tmp_path / name
+        res = CliRunner().invoke(
+            app,
+            [*base, "--metrics", str(out / "m.json"), "--report", str(out / "r.md")]
+            + ["--plots", str(out / "plots"), *extra],
+        )
+        assert res.exit_code == 0, res.output
+        return json.loads((out / "m.json").read_text())
+
+    whole = run("whole", "--trials", "3")
+    tail = run("tail", "--trials", "1", "--first-trial", "2")
+    assert tail["timing"]["first_trial"] == 2 and whole["timing"]["first_trial"] == 0
+    for g in ("similar", "novel"):
+        w, t = whole["per_trial"]["antipodal"][g], tail["per_trial"]["antipodal"][g]
+        assert w["trial"] == [0, 1, 2] and t["trial"] == [2]
+        assert t["object"] == w["object"][2:]
+        for k in ("c1", "c5"):
+            assert {m: v[2:] for m, v in w[k].items()} == t[k]
+    res = CliRunner().invoke(app, [*base, "--first-trial", "-1"])
+    assert res.exit_code == 2 and "--first-trial" in res.output
+
+
 @pytest.mark.slow
 def test_make_results_on_the_tiny_profile(tmp_path, params_file):
     """The Makefile target itself (the README's command), its paths overridden into tmp_path."""

@@ -154,15 +154,24 @@ def evaluate(
     world_offset: tuple[float, float, float] | None = None,
     results_mode: bool = False,
     methods: tuple[str, ...] | None = None,
+    first_trial: int = 0,
 ) -> tuple[dict, list]:
-    """Run every trial and declutter round; returns (metrics, trial results in trial order)."""
+    """Run every trial and declutter round; returns (metrics, trial results in trial order).
+
+    Trials are keyed by their index, so ``first_trial`` runs trials ``first_trial ..
+    first_trial + evaluate.trials - 1``: the next ones after a run that stopped there, and the
+    same outcomes as those trials of one longer run (``scripts/share_by_trials.py`` joins them).
+    """
     from pipeline.evaluation import run as self_module
     from pipeline.parallel import map_items
 
     job = prepare_job(params, checkpoint, optima, repo_root, world_offset, results_mode, methods)
     ev = params.evaluate
     t = time.perf_counter()
-    tasks: list[tuple] = [("trial", job, g, i) for g in job.groups for i in range(ev.trials)]
+    if first_trial < 0:
+        raise MvpError(f"--first-trial {first_trial}: trials are numbered from 0")
+    trials = range(first_trial, first_trial + ev.trials)
+    tasks: list[tuple] = [("trial", job, g, i) for g in job.groups for i in trials]
     tasks += [("declutter", job, k) for k in range(ev.declutter_rounds)]
     done = map_items(self_module._task, tasks, compute, desc="evaluate (trials + declutter rounds)")
     n_trials = len(tasks) - ev.declutter_rounds
@@ -177,6 +186,7 @@ def evaluate(
             "workers": compute.workers if compute.scheduler != "synchronous" else 1,
             "extra_views_per_trial": job.extra_views,
             "results_mode": results_mode,
+            "first_trial": first_trial,
             "methods": list(job.methods if job.methods is not None else METHODS),
         }
     )
@@ -218,13 +228,14 @@ def evaluate_results(
     repo_root: Path | str = ".",
     world_offset: tuple[float, float, float] | None = None,
     methods: tuple[str, ...] | None = None,
+    first_trial: int = 0,
 ) -> tuple[dict, list, Params]:
     """``mvp results``: every trial with ``evaluate.detectors``, then (``results.cgn_trials``)
     Contact-GraspNet on the first trials' scenes and the ``results.cgn_methods`` views only, on
-    the same poses.  ``methods`` (``initial`` first) narrows both passes to those relooks.
-    Returns (metrics, trial results, the params the report reads)."""
+    the same poses.  ``methods`` (``initial`` first) narrows both passes to those relooks;
+    both passes start at trial ``first_trial`` (see :func:`evaluate`).  Returns (metrics, trial results, the params the report reads)."""
     metrics, results = evaluate(
-        params, checkpoint, optima, compute, repo_root, world_offset, True, methods
+        params, checkpoint, optima, compute, repo_root, world_offset, True, methods, first_trial
     )
     r, ev = params.results, params.evaluate
     if r.cgn_trials == 0 or CGN in ev.detectors:
@@ -243,7 +254,7 @@ def evaluate_results(
     t = time.perf_counter()
     cgn_methods = tuple(m for m in r.cgn_methods if methods is None or m in methods)
     m2, extra = evaluate(
-        p2, checkpoint, optima, compute, repo_root, world_offset, True, cgn_methods
+        p2, checkpoint, optima, compute, repo_root, world_offset, True, cgn_methods, first_trial
     )
     merge_detector(results, extra, CGN)
     p_all = params.model_copy(

@@ -14,7 +14,9 @@ points would need at the 1/√n rate::
 
 Several runs are joined trial by trial first: a run of N trials and its continuation
 (``mvp results --first-trial N``, on the same params, model and optima) read as one longer run.
-Their trial numbers must not overlap, and together they must be 0..n-1.
+Their trial numbers must not overlap, and together they must be 0..n-1. ``--joined OUT.json``
+writes the joined per-trial counts (``--n`` may then be left out), which
+``scripts/compare_runs.py`` pairs with another run's, e.g. a ``label`` run on the same trials.
 
 The bootstrap draws its own resamples, so an interval's bounds differ from those ``mvp results``
 printed for the same trials by a point or two (the headline's novel share: [20, 113] here,
@@ -207,7 +209,7 @@ def main() -> None:
         nargs="+",
         help="metrics JSON of mvp results (with per_trial counts); several: joined trial by trial",
     )
-    ap.add_argument("--n", required=True, help="comma-separated prefix lengths, e.g. 400,4000")
+    ap.add_argument("--n", default=None, help="comma-separated prefix lengths, e.g. 400,4000")
     ap.add_argument("--method", default="optimized")
     ap.add_argument("--ref", default="oracle")
     ap.add_argument("--detector", default="antipodal")
@@ -217,12 +219,22 @@ def main() -> None:
     ap.add_argument("--target", type=float, default=80.0, help="share line on the figure")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
+    ap.add_argument(
+        "--joined", type=Path, default=None, help="write the runs' joined per-trial counts here"
+    )
     args = ap.parse_args()
+    if args.n is None and args.joined is None:
+        raise MvpError("give --n (prefix lengths, e.g. 400,4000) or --joined OUT.json, or both")
+    run = join([json.loads(path.read_text()) for path in args.run])
+    if args.joined:
+        cmd = "python scripts/share_by_trials.py " + " ".join(sys.argv[1:])
+        args.joined.write_text(json.dumps({"command": cmd, "per_trial": run["per_trial"]}) + "\n")
+    if args.n is None:
+        return
     try:
         ns = sorted({int(v) for v in args.n.split(",") if v.strip()})
     except ValueError:
         raise MvpError(f"--n {args.n!r}: give comma-separated integers, e.g. 400,4000") from None
-    run = join([json.loads(path.read_text()) for path in args.run])
     res = by_trials(
         run,
         ns,

@@ -227,3 +227,36 @@ def test_share_by_trials_joins_a_run_and_its_continuation(setup):  # noqa: F811
     fewer = [_trial("similar", t, {"initial": 1, "optimized": 2}) for t in range(150, 160)]
     with pytest.raises(MvpError, match="same --methods"):
         share_by_trials.join([run(trials[:150]), run(fewer)])
+
+
+def test_share_by_trials_writes_joined_counts_that_compare_runs_pairs(setup, tmp_path):  # noqa: F811
+    """--joined: the pieces' counts as one run's, which compare_runs pairs with another run."""
+    import subprocess
+    import sys
+
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    trials = _oracle_trials(200)
+    paths = []
+    for k, part in enumerate((trials[:120], trials[120:])):
+        paths.append(tmp_path / f"part{k}.json")
+        paths[-1].write_text(json.dumps(finite(ev.aggregate(part, [], p))))
+    script = Path(__file__).resolve().parents[1] / "scripts" / "share_by_trials.py"
+    out = tmp_path / "joined.json"
+    res = subprocess.run(
+        [sys.executable, str(script), *map(str, paths), "--joined", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stderr
+    joined = json.loads(out.read_text())
+    assert "--joined" in joined["command"]
+    whole = finite(ev.aggregate(trials, [], p))
+    d, n = paired_runs(joined, whole, "antipodal", "similar", "optimized", "optimized", 5, 200)
+    assert n == 200 and (d["sr5"].diff, d["sr5"].low, d["sr5"].high) == (0.0, 0.0, 0.0)
+    sh, _ = paired_runs_share(joined, whole, "antipodal", "similar", "oracle", "optimized", 5, 300)
+    want = ev.aggregate(trials, [], p)["ci"]["antipodal"]["similar"]["share_oracle"]["share"]
+    assert sh.diff == pytest.approx(want)
+    res = subprocess.run(
+        [sys.executable, str(script), str(paths[0])], capture_output=True, text=True
+    )
+    assert res.returncode == 1 and "give --n" in res.stderr

@@ -107,7 +107,9 @@ def test_local_workers_print_a_memory_pause(capfd):
     )
     err = capfd.readouterr().err
     assert os.getpid() not in got, "the warning was logged in this process, not a worker"
-    assert "distributed.worker.memory - WARNING - Worker is at 81% memory usage. Pausing" in err, err
+    assert "distributed.worker.memory - WARNING - Worker is at 81% memory usage. Pausing" in err, (
+        err
+    )
 
 
 def test_the_memory_handler_is_added_once():

@@ -70,8 +70,7 @@ def join(runs: list[dict]) -> dict:
     for det, groups in first.items():
         out[det] = {}
         for group, t in groups.items():
-            merged = {"trial": [], "object": [], "c1": {m: [] for m in t["c1"]}, "c5": {}}
-            merged["c5"] = {m: [] for m in t["c5"]}
+            merged = {"trial": [], "object": [], **{k: {m: [] for m in t[k]} for k in ("c1", "c5")}}
             for k, run in enumerate(runs):
                 try:
                     u = run["per_trial"][det][group]

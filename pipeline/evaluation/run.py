@@ -233,7 +233,8 @@ def evaluate_results(
     """``mvp results``: every trial with ``evaluate.detectors``, then (``results.cgn_trials``)
     Contact-GraspNet on the first trials' scenes and the ``results.cgn_methods`` views only, on
     the same poses.  ``methods`` (``initial`` first) narrows both passes to those relooks;
-    both passes start at trial ``first_trial`` (see :func:`evaluate`).  Returns (metrics, trial results, the params the report reads)."""
+    both passes start at trial ``first_trial`` (see :func:`evaluate`).  Returns (metrics, trial
+    results, the params the report reads)."""
     metrics, results = evaluate(
         params, checkpoint, optima, compute, repo_root, world_offset, True, methods, first_trial
     )

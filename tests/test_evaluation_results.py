@@ -104,6 +104,40 @@ def test_label_error_is_summarised_per_group():
     assert label_error_groups(none) == " (similar 20.0 cm median)"
 
 
+def test_per_trial_views_record_where_each_method_looked():
+    import dataclasses
+
+    from pipeline.evaluation.aggregate import per_trial_views
+
+    def trial(g, t, poses, clamp, err):
+        r = _trial(g, t, {m: 1 for m in poses}, obj=f"o{t}")
+        views = {
+            m: dataclasses.replace(v, cam_pose=np.asarray(poses[m])) for m, v in r.views.items()
+        }
+        pose = np.arange(7.0) / 10 + t
+        return dataclasses.replace(
+            r, views=views, obj_pose=pose, clamp_reason=clamp, label_error_m=err
+        )
+
+    a, b = [0.1234567, 0, 0, 1, 0, 0, 0], [0.2, 0.3, 0.4, 0, 1, 0, 0]
+    results = [
+        trial("similar", 3, {"initial": a, "optimized": b, "label": a}, "elevation", 0.0612345),
+        trial("similar", 5, {"initial": b, "optimized": a}, None, None),  # no label here
+        trial("novel", 0, {"initial": a, "optimized": a, "label": b}, None, 0.0),
+    ]
+    pv = per_trial_views(results, ["initial", "optimized", "label"])
+    s = pv["similar"]
+    assert s["trial"] == [3, 5] and s["object"] == ["o3", "o5"]
+    assert s["clamp"] == ["elevation", None] and s["label_error_m"] == [0.06123, None]
+    assert s["pose"]["initial"] == [[0.12346, 0, 0, 1, 0, 0, 0], b]
+    assert s["pose"]["optimized"] == [b, [0.12346, 0, 0, 1, 0, 0, 0]]
+    assert s["pose"]["label"][1] is None  # the method did not run on that trial
+    assert s["obj_pose"][1] == pytest.approx(list(np.arange(7.0) / 10 + 5))
+    assert pv["novel"]["pose"]["label"] == [b]
+    json.dumps(pv)  # plain JSON
+    assert set(per_trial_views(results[2:], ["initial"])) == {"novel"}  # an empty group: absent
+
+
 def test_deciding_intervals_recover_known_differences(setup):  # noqa: F811
     p, _ = setup(evaluate__detectors=["antipodal"], evaluate__bootstrap=2000)
     rng = np.random.default_rng(7)

@@ -9,6 +9,9 @@ Shape (``metrics/evaluate.json`` and ``metrics/results.json``)::
          "share_<ref>": {share, low, high, trials} | None}}}, # ref in SHARES (% of its gain)
      "coverage": {group: {method: trials}}, "per_object": {det: {group: {object: {method: sr5}}}},
      "per_trial": {det: {group: {"trial": [t], "object": [id], "c1"/"c5": {method: [n | None]}}}},
+     "per_trial_view": {group: {"trial": [t], "object": [id], "obj_pose": [(7,)],
+                                "clamp": [reason | None], "label_error_m": [m | None],
+                                "pose": {method: [(7,) | None]}}},  # where each method looked
      "correlation", "reasons", "clamps", "label_error_m", "declutter", "timing"}
 
 A method absent from a trial (``label`` without an optimum, ``world_mean`` without a training
@@ -218,6 +221,7 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
     out["coverage"] = coverage
     out["per_object"] = per_object
     out["per_trial"] = per_trial
+    out["per_trial_view"] = per_trial_views(results, methods_run(results))
     out["correlation"] = corr
     out["reasons"] = reasons
     out["clamps"] = {
@@ -254,10 +258,49 @@ def aggregate(results: Sequence[TrialResult], declutter: Sequence[dict], params:
     return out
 
 
+def methods_run(results: Sequence[TrialResult]) -> list[str]:
+    """Every method some trial ran, in the registry's order."""
+    seen = {m for r in results for m in r.views}
+    return [m for m in METHODS if m in seen] + sorted(seen - set(METHODS))
+
+
+def _pose(x: np.ndarray) -> list[float]:
+    """A (7,) pose as JSON, to 10 µm / 1e-5 of a quaternion component (deterministic)."""
+    return [round(float(v), 5) for v in x]
+
+
+def per_trial_views(results: Sequence[TrialResult], methods: Sequence[str]) -> dict[str, Any]:
+    """Each trial's decision record, per group: the object's true pose at S0, every method's
+    camera pose (world, [x, y, z, qw, qx, qy, qz]; None where it did not run), MVPNet's clamp
+    reason (None when its prediction was admissible or no network ran; ``no_prediction`` when
+    the view showed too little) and its relook position's distance to the Eq. 1 label.  The
+    trials are in ``per_trial``'s order, so a trial's outcomes can be set beside where each
+    method looked (``scripts/view_gaps.py``)."""
+    out: dict[str, Any] = {}
+    for g in GROUPS:
+        rs = [r for r in results if r.group == g]
+        if not rs:
+            continue
+        out[g] = {
+            "trial": [r.trial for r in rs],
+            "object": [r.object_id for r in rs],
+            "obj_pose": [_pose(r.obj_pose) for r in rs],
+            "clamp": [r.clamp_reason for r in rs],
+            "label_error_m": [
+                None if r.label_error_m is None else round(r.label_error_m, 5) for r in rs
+            ],
+            "pose": {
+                m: [_pose(r.views[m].cam_pose) if m in r.views else None for r in rs]
+                for m in methods
+            },
+        }
+    return out
+
+
 def label_errors(results: list) -> dict[str, Any]:
-    """|MVPNet's raw predicted position − the Eq. 1 label position| (m) over the trials whose
-    object has an optimum: the mean over all, and each group's mean, median and count (the
-    similar objects' figure is the one to set beside the test split's error)."""
+    """|MVPNet's relook position (after the clamp) − the Eq. 1 label position| (m) over the
+    trials whose object has an optimum: the mean over all, and each group's mean, median and
+    count (the similar objects' figure is the one to set beside the test split's error)."""
 
     def summary(errs: list[float]) -> dict[str, Any]:
         return {

@@ -1,0 +1,296 @@
+"""Where one relook loses to another: the paired SR-5 difference against how far apart they looked.
+
+``mvp results`` writes each trial's decision record (``per_trial_view``: every method's camera
+pose, the object's true pose, MVPNet's clamp reason). This script sets it beside the trial's
+outcomes. For A's method and B's reference (default ``optimized`` against ``label``, the view
+MVPNet is trained to predict) it bins the trials by the distance between the two camera
+positions and prints, per bin, the trials, the paired SR-5 difference A − B with its 95 %
+bootstrap interval, and the bin's part of the group's whole difference (its sum over all the
+group's trials). The same split by A's clamp (MVPNet's prediction moved into the admissible
+region or not), and each method's aim error: the angle between its optical axis and the ray to
+the object's origin::
+
+    python scripts/view_gaps.py metrics/results.json [--a optimized] [--b label] \\
+        [--b-run OTHER.json] [--detector antipodal] [--bins 0.05,0.1,0.2] [--json OUT.json] \\
+        [--figure OUT.png]
+
+``--b-run`` reads B's method from another run on the same trials (another model's, or a piece
+with other methods), matched by trial index; the objects and the initial views' outcomes must
+agree.
+
+So a difference can be placed: in the trials where the network looked far from its label (a
+wrong mode, another object's optimum), where it looked near it (then the distance is not what
+costs), or where the clamp moved it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.errors import MvpError  # noqa: E402
+from pipeline.evaluation.world import GROUPS  # noqa: E402
+
+
+def aim_error_deg(pose: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(N,) angle (deg) between each camera's optical axis (+z of its rotation) and the ray from
+    it to ``target`` (N, 3)."""
+    from pipeline.geometry import quat_to_matrix
+
+    axis = quat_to_matrix(pose[:, 3:])[:, :, 2]
+    ray = target - pose[:, :3]
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.sum(axis * ray, axis=1), -1.0, 1.0)))
+
+
+def _interval(d: np.ndarray, rng: np.random.Generator, n_boot: int) -> tuple[float, float, float]:
+    """Mean of the per-trial differences and its 95 % percentile bootstrap bounds."""
+    if len(d) == 0:
+        return float("nan"), float("nan"), float("nan")
+    idx = rng.integers(0, len(d), size=(n_boot, len(d)))
+    means = d[idx].mean(axis=1)
+    return float(d.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def _record(run: dict, det: str, group: str, name: str) -> tuple[dict, dict]:
+    if "per_trial_view" not in run:
+        raise MvpError(
+            f"{name} has no per_trial_view (each trial's camera poses): rerun it with this "
+            "version's `mvp results`"
+        )
+    if group not in run["per_trial_view"] or group not in run["per_trial"].get(det, {}):
+        raise MvpError(f"{name} has no {det}/{group} trials")
+    views, counts = run["per_trial_view"][group], run["per_trial"][det][group]
+    if views["trial"] != counts["trial"]:
+        raise MvpError(f"{name}, {group}: per_trial_view and per_trial list different trials")
+    return views, counts
+
+
+def trial_table(
+    run: dict, det: str, group: str, a: str, b: str, top_n: int, run_b: dict | None = None
+) -> dict[str, Any]:
+    """The paired trials of ``group``: per trial, the SR-5 difference A − B (points), the
+    distance (m) between their camera positions, A's clamp and both aim errors (deg).  B's
+    method is read from ``run_b`` when given (another run on the same trials: matched by trial
+    index, refused unless the objects and the initial views' outcomes agree)."""
+    va, ca = _record(run, det, group, "run A")
+    vb, cb = (va, ca) if run_b is None else _record(run_b, det, group, "run B")
+    for m, v, c in ((a, va, ca), (b, vb, cb)):
+        if m not in v["pose"] or m not in c["c5"]:
+            raise MvpError(f"method {m!r} did not run in this run (pick another with --a/--b)")
+    at = {t: i for i, t in enumerate(vb["trial"])}
+    pairs = [(i, at[t]) for i, t in enumerate(va["trial"]) if t in at]
+    if run_b is not None:
+        for i, k in pairs:
+            same = va["object"][i] == vb["object"][k]
+            if same and "initial" in ca["c5"] and "initial" in cb["c5"]:
+                same = ca["c5"]["initial"][i] == cb["c5"]["initial"][k]
+            if not same:
+                raise MvpError(
+                    f"{group} trial {va['trial'][i]}: the two runs disagree on its object or "
+                    "initial outcomes, so they are not the same trials (same params and seed?)"
+                )
+    keep = [
+        (i, k)
+        for i, k in pairs
+        if va["pose"][a][i] is not None
+        and vb["pose"][b][k] is not None
+        and ca["c5"][a][i] is not None
+        and cb["c5"][b][k] is not None
+    ]
+    pa = np.array([va["pose"][a][i] for i, _ in keep], dtype=np.float64).reshape(-1, 7)
+    pb = np.array([vb["pose"][b][k] for _, k in keep], dtype=np.float64).reshape(-1, 7)
+    obj = np.array([va["obj_pose"][i] for i, _ in keep], dtype=np.float64).reshape(-1, 7)
+    c5a = np.array([ca["c5"][a][i] for i, _ in keep], dtype=np.float64)
+    c5b = np.array([cb["c5"][b][k] for _, k in keep], dtype=np.float64)
+    clamp = [va["clamp"][i] for i, _ in keep]
+    return {
+        "trial": [va["trial"][i] for i, _ in keep],
+        "diff": 100.0 * (c5a - c5b) / top_n,
+        "gap_m": np.linalg.norm(pa[:, :3] - pb[:, :3], axis=1),
+        "clamped": np.array([c not in (None, "no_prediction") for c in clamp], dtype=bool),
+        "aim_a": aim_error_deg(pa, obj[:, :3]),
+        "aim_b": aim_error_deg(pb, obj[:, :3]),
+    }
+
+
+def _row(
+    t: dict[str, Any], sel: np.ndarray, label: str, rng: np.random.Generator, n_boot: int
+) -> dict[str, Any]:
+    """One bin of a group's trials ``t``: its trials, mean difference with its interval, its part
+    of the group's mean difference (the bin's sum over every trial of the group) and its median
+    distance between the two views."""
+    d = t["diff"][sel]
+    mean, low, high = _interval(d, rng, n_boot)
+    return {
+        "bin": label,
+        "trials": int(sel.sum()),
+        "diff": mean,
+        "low": low,
+        "high": high,
+        "part": float(d.sum() / len(t["diff"])),
+        "median_gap_m": float(np.median(t["gap_m"][sel])) if sel.any() else None,
+    }
+
+
+def gaps(
+    run: dict,
+    det: str,
+    a: str,
+    b: str,
+    bins: list[float],
+    top_n: int = 5,
+    n_boot: int = 4000,
+    seed: int = 0,
+    run_b: dict | None = None,
+) -> dict[str, Any]:
+    """Per group: the whole difference and its split by the distance between the two views and
+    by A's clamp (see the module doc); B's method from ``run_b`` when given."""
+    if det not in run.get("per_trial", {}):
+        raise MvpError(
+            f"detector {det!r} did not run here (--detector: {sorted(run.get('per_trial', {}))})"
+        )
+    edges = [0.0, *bins, np.inf]
+    out: dict[str, Any] = {}
+    known = [g for g in GROUPS if g in run["per_trial"][det]]
+    for group in known + sorted(set(run["per_trial"][det]) - set(known)):
+        t = trial_table(run, det, group, a, b, top_n, run_b)
+        rng = np.random.default_rng(seed)
+        n = len(t["diff"])
+        if n == 0:
+            continue
+        whole = _row(t, np.ones(n, dtype=bool), "all", rng, n_boot)
+        by_gap = [
+            _row(t, (t["gap_m"] >= lo) & (t["gap_m"] < hi), _bin_label(lo, hi), rng, n_boot)
+            for lo, hi in zip(edges[:-1], edges[1:], strict=True)
+        ]
+        by_clamp = [
+            _row(t, t["clamped"], f"{a} clamped", rng, n_boot),
+            _row(t, ~t["clamped"], f"{a} admissible", rng, n_boot),
+        ]
+        out[group] = {
+            "all": whole,
+            "by_gap": by_gap,
+            "by_clamp": by_clamp,
+            "aim_deg": {
+                a: {
+                    "median": float(np.median(t["aim_a"])),
+                    "p90": float(np.percentile(t["aim_a"], 90)),
+                },
+                b: {
+                    "median": float(np.median(t["aim_b"])),
+                    "p90": float(np.percentile(t["aim_b"], 90)),
+                },
+            },
+        }
+    return out
+
+
+def _bin_label(lo: float, hi: float) -> str:
+    cm = lambda x: f"{100 * x:g}"  # noqa: E731
+    return f"≥ {cm(lo)} cm" if not np.isfinite(hi) else f"{cm(lo)}-{cm(hi)} cm"
+
+
+def markdown(res: dict, a: str, b: str, det: str) -> str:
+    lines = [f"{a} − {b}, SR-5 points per trial, paired ({det}; 95 % bootstrap CI)", ""]
+    lines += [
+        "| Group | Trials | Distance between the views | Δ [CI] | part of the whole | median distance |"
+    ]
+    lines += ["|---|---|---|---|---|---|"]
+    for group, g in res.items():
+        for r in [g["all"], *g["by_gap"], *g["by_clamp"]]:
+            gap = "—" if r["median_gap_m"] is None else f"{100 * r['median_gap_m']:.1f} cm"
+            ci = "—" if not r["trials"] else f"{r['diff']:+.1f} [{r['low']:+.1f}, {r['high']:+.1f}]"
+            lines.append(
+                f"| {group} | {r['trials']} | {r['bin']} | {ci} | {r['part']:+.2f} | {gap} |"
+            )
+    lines += [
+        "",
+        "Aim error (deg, the optical axis against the ray to the object's origin), median / 90th percentile:",
+        "",
+    ]
+    for group, g in res.items():
+        cells = ", ".join(
+            f"{m} {v['median']:.1f} / {v['p90']:.1f}" for m, v in g["aim_deg"].items()
+        )
+        lines.append(f"- {group}: {cells}")
+    return "\n".join(lines) + "\n"
+
+
+def figure(res: dict, a: str, b: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(res), figsize=(5 * len(res), 3.6), squeeze=False)
+    for ax, (group, g) in zip(axes[0], res.items(), strict=True):
+        rows = [r for r in g["by_gap"] if r["trials"]]
+        x = np.arange(len(rows))
+        d = np.array([r["diff"] for r in rows])
+        err = np.array(
+            [[r["diff"] - r["low"] for r in rows], [r["high"] - r["diff"] for r in rows]]
+        )
+        ax.errorbar(x, d, yerr=err, fmt="o", capsize=4)
+        ax.axhline(0.0, color="grey", lw=0.8)
+        ax.set_xticks(x, [f"{r['bin']}\n({r['trials']})" for r in rows], fontsize=8)
+        ax.set_title(f"{group}: {a} − {b} {g['all']['diff']:+.1f}")
+        ax.set_xlabel("distance between the two views (trials)")
+        ax.set_ylabel("SR-5 difference, points")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", type=Path, help="an `mvp results` metrics JSON with per_trial_view")
+    ap.add_argument("--a", default="optimized", help="the method judged (default optimized)")
+    ap.add_argument("--b", default="label", help="the reference (default label)")
+    ap.add_argument(
+        "--b-run",
+        type=Path,
+        default=None,
+        help="read B's method from this run on the same trials (e.g. another model's)",
+    )
+    ap.add_argument("--detector", default="antipodal")
+    ap.add_argument("--bins", default="0.05,0.1,0.2", help="distance bin edges, metres")
+    ap.add_argument("--top-n", type=int, default=5)
+    ap.add_argument("--bootstrap", type=int, default=4000)
+    ap.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
+    ap.add_argument("--figure", type=Path, default=None, help="also draw the bins (PNG)")
+    args = ap.parse_args()
+    try:
+        bins = [float(x) for x in args.bins.split(",") if x.strip()]
+        if not bins or any(x <= 0 for x in bins) or bins != sorted(bins):
+            raise ValueError
+    except ValueError:
+        sys.exit(
+            f"--bins {args.bins!r}: give increasing positive distances in metres, e.g. 0.05,0.1"
+        )
+    try:
+        run = json.loads(args.run.read_text())
+        run_b = None if args.b_run is None else json.loads(args.b_run.read_text())
+        res = gaps(
+            run, args.detector, args.a, args.b, bins, args.top_n, args.bootstrap, run_b=run_b
+        )
+    except (OSError, json.JSONDecodeError, KeyError, MvpError) as e:
+        sys.exit(f"{args.run}{'' if args.b_run is None else ' / ' + str(args.b_run)}: {e}")
+    print(markdown(res, args.a, args.b, args.detector), end="")
+    if args.json:
+        cmd = "python scripts/view_gaps.py " + " ".join(sys.argv[1:])
+        args.json.write_text(json.dumps({"command": cmd, "groups": res}, indent=1) + "\n")
+    if args.figure:
+        figure(res, args.a, args.b, args.figure)
+
+
+if __name__ == "__main__":
+    main()

@@ -6,17 +6,20 @@ outcomes. For A's method and B's reference (default ``optimized`` against ``labe
 MVPNet is trained to predict) it bins the trials by the distance between the two camera
 positions and prints, per bin, the trials, the paired SR-5 difference A − B with its 95 %
 bootstrap interval, and the bin's part of the group's whole difference (its sum over all the
-group's trials). The same split by A's clamp (MVPNet's prediction moved into the admissible
-region or not), and each method's aim error: the angle between its optical axis and the ray to
-the object's origin::
+group's trials). The last column takes each trial's difference less its object's mean one: a
+bin that still differs there differs within objects, not only in which objects fall in it.
+Then the same split by A's clamp (MVPNet's prediction moved into the admissible region or
+not), and each method's aim error: the angle between its optical axis and the ray to the
+object's origin::
 
     python scripts/view_gaps.py metrics/results.json [--a optimized] [--b label] \\
-        [--b-run OTHER.json] [--detector antipodal] [--bins 0.05,0.1,0.2] [--json OUT.json] \\
-        [--figure OUT.png]
+        [--b-run OTHER.json] [--also NAME=RUN.json ...] [--detector antipodal] \\
+        [--bins 0.05,0.1,0.2] [--json OUT.json] [--figure OUT.png]
 
 ``--b-run`` reads B's method from another run on the same trials (another model's, or a piece
 with other methods), matched by trial index; the objects and the initial views' outcomes must
-agree.
+agree. ``--also NAME=RUN.json`` judges A's method of another run on the same trials (another
+model's) against the same B, as one more table and one more series in the figure.
 
 So a difference can be placed: in the trials where the network looked far from its label (a
 wrong mode, another object's optimum), where it looked near it (then the distance is not what
@@ -111,9 +114,15 @@ def trial_table(
     c5a = np.array([ca["c5"][a][i] for i, _ in keep], dtype=np.float64)
     c5b = np.array([cb["c5"][b][k] for _, k in keep], dtype=np.float64)
     clamp = [va["clamp"][i] for i, _ in keep]
+    objects = np.array([va["object"][i] for i, _ in keep])
+    diff = 100.0 * (c5a - c5b) / top_n
+    within = diff.copy()  # each trial's difference less its object's mean difference
+    for o in np.unique(objects):
+        within[objects == o] -= diff[objects == o].mean()
     return {
         "trial": [va["trial"][i] for i, _ in keep],
-        "diff": 100.0 * (c5a - c5b) / top_n,
+        "diff": diff,
+        "within": within,
         "gap_m": np.linalg.norm(pa[:, :3] - pb[:, :3], axis=1),
         "clamped": np.array([c not in (None, "no_prediction") for c in clamp], dtype=bool),
         "aim_a": aim_error_deg(pa, obj[:, :3]),
@@ -125,10 +134,12 @@ def _row(
     t: dict[str, Any], sel: np.ndarray, label: str, rng: np.random.Generator, n_boot: int
 ) -> dict[str, Any]:
     """One bin of a group's trials ``t``: its trials, mean difference with its interval, its part
-    of the group's mean difference (the bin's sum over every trial of the group) and its median
-    distance between the two views."""
+    of the group's mean difference (the bin's sum over every trial of the group), its median
+    distance between the two views, and the mean difference within objects (each trial's less
+    its object's mean: what the bin adds beyond which objects fall in it) with its interval."""
     d = t["diff"][sel]
     mean, low, high = _interval(d, rng, n_boot)
+    w_mean, w_low, w_high = _interval(t["within"][sel], rng, n_boot)
     return {
         "bin": label,
         "trials": int(sel.sum()),
@@ -137,6 +148,7 @@ def _row(
         "high": high,
         "part": float(d.sum() / len(t["diff"])),
         "median_gap_m": float(np.median(t["gap_m"][sel])) if sel.any() else None,
+        "within": {"diff": w_mean, "low": w_low, "high": w_high},
     }
 
 
@@ -201,15 +213,19 @@ def _bin_label(lo: float, hi: float) -> str:
 def markdown(res: dict, a: str, b: str, det: str) -> str:
     lines = [f"{a} − {b}, SR-5 points per trial, paired ({det}; 95 % bootstrap CI)", ""]
     lines += [
-        "| Group | Trials | Distance between the views | Δ [CI] | part of the whole | median distance |"
+        "| Group | Trials | Distance between the views | Δ [CI] | part of the whole "
+        "| median distance | within objects [CI] |"
     ]
-    lines += ["|---|---|---|---|---|---|"]
+    lines += ["|---|---|---|---|---|---|---|"]
     for group, g in res.items():
         for r in [g["all"], *g["by_gap"], *g["by_clamp"]]:
             gap = "—" if r["median_gap_m"] is None else f"{100 * r['median_gap_m']:.1f} cm"
-            ci = "—" if not r["trials"] else f"{r['diff']:+.1f} [{r['low']:+.1f}, {r['high']:+.1f}]"
+            ci, w = (
+                "—" if not r["trials"] else f"{x['diff']:+.1f} [{x['low']:+.1f}, {x['high']:+.1f}]"
+                for x in (r, r["within"])
+            )
             lines.append(
-                f"| {group} | {r['trials']} | {r['bin']} | {ci} | {r['part']:+.2f} | {gap} |"
+                f"| {group} | {r['trials']} | {r['bin']} | {ci} | {r['part']:+.2f} | {gap} | {w} |"
             )
     lines += [
         "",
@@ -224,26 +240,43 @@ def markdown(res: dict, a: str, b: str, det: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(res: dict, a: str, b: str, path: Path) -> None:
+def figure(series: dict[str, dict], a: str, b: str, path: Path) -> None:
+    """The bins' differences with their intervals, one panel per group and one series per run
+    (``series``: run name -> :func:`gaps`' result)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(res), figsize=(5 * len(res), 3.6), squeeze=False)
-    for ax, (group, g) in zip(axes[0], res.items(), strict=True):
-        rows = [r for r in g["by_gap"] if r["trials"]]
-        x = np.arange(len(rows))
-        d = np.array([r["diff"] for r in rows])
-        err = np.array(
-            [[r["diff"] - r["low"] for r in rows], [r["high"] - r["diff"] for r in rows]]
-        )
-        ax.errorbar(x, d, yerr=err, fmt="o", capsize=4)
+    groups = list(next(iter(series.values())))
+    fig, axes = plt.subplots(1, len(groups), figsize=(5.5 * len(groups), 3.8), squeeze=False)
+    width = 0.6 / max(1, len(series))
+    for ax, group in zip(axes[0], groups, strict=True):
+        for k, (name, res) in enumerate(series.items()):
+            rows = res[group]["by_gap"]
+            x = np.arange(len(rows)) + (k - (len(series) - 1) / 2) * width
+            keep = np.array([r["trials"] > 0 for r in rows])
+            d = np.array([r["diff"] for r in rows])
+            err = np.array(
+                [[r["diff"] - r["low"] for r in rows], [r["high"] - r["diff"] for r in rows]]
+            )
+            ax.errorbar(
+                x[keep],
+                d[keep],
+                yerr=err[:, keep],
+                fmt="o",
+                capsize=3,
+                label=f"{name}: {res[group]['all']['diff']:+.1f} overall",
+            )
+            for xi, r in zip(x[keep], [r for r in rows if r["trials"]], strict=True):
+                ax.annotate(str(r["trials"]), (xi, r["high"]), fontsize=7, ha="center", va="bottom")
+        first = next(iter(series.values()))[group]["by_gap"]
+        ax.set_xticks(np.arange(len(first)), [r["bin"] for r in first], fontsize=8)
         ax.axhline(0.0, color="grey", lw=0.8)
-        ax.set_xticks(x, [f"{r['bin']}\n({r['trials']})" for r in rows], fontsize=8)
-        ax.set_title(f"{group}: {a} − {b} {g['all']['diff']:+.1f}")
-        ax.set_xlabel("distance between the two views (trials)")
+        ax.set_title(f"{group}: {a} − {b}, SR-5 (trials per bin above)", fontsize=10)
+        ax.set_xlabel("distance between the two views")
         ax.set_ylabel("SR-5 difference, points")
+        ax.legend(fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -261,6 +294,15 @@ def main() -> None:
         default=None,
         help="read B's method from this run on the same trials (e.g. another model's)",
     )
+    ap.add_argument(
+        "--also",
+        action="append",
+        default=[],
+        metavar="NAME=RUN.json",
+        help="A's method from another run on the same trials too (another model), against the "
+        "same B: one more table and series (repeatable)",
+    )
+    ap.add_argument("--name", default=None, help="RUN's name in the figure (default: its stem)")
     ap.add_argument("--detector", default="antipodal")
     ap.add_argument("--bins", default="0.05,0.1,0.2", help="distance bin edges, metres")
     ap.add_argument("--top-n", type=int, default=5)
@@ -276,20 +318,40 @@ def main() -> None:
         sys.exit(
             f"--bins {args.bins!r}: give increasing positive distances in metres, e.g. 0.05,0.1"
         )
+    also = []
+    for item in args.also:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            sys.exit(f"--also {item!r}: give NAME=RUN.json, e.g. --also 11k=metrics/11k.json")
+        also.append((name, Path(path)))
+    series: dict[str, dict] = {}
+    path = args.run
     try:
-        run = json.loads(args.run.read_text())
+        run = json.loads(path.read_text())
         run_b = None if args.b_run is None else json.loads(args.b_run.read_text())
-        res = gaps(
+        series[args.name or args.run.stem] = gaps(
             run, args.detector, args.a, args.b, bins, args.top_n, args.bootstrap, run_b=run_b
         )
+        for name, path in also:  # B from --b-run, else from RUN
+            other = json.loads(path.read_text())
+            series[name] = gaps(
+                other, args.detector, args.a, args.b, bins, args.top_n, args.bootstrap,
+                run_b=run if run_b is None else run_b,
+            )  # fmt: skip
     except (OSError, json.JSONDecodeError, KeyError, MvpError) as e:
-        sys.exit(f"{args.run}{'' if args.b_run is None else ' / ' + str(args.b_run)}: {e}")
-    print(markdown(res, args.a, args.b, args.detector), end="")
+        sys.exit(f"{path}{'' if args.b_run is None else ' / ' + str(args.b_run)}: {e}")
+    for k, (name, res) in enumerate(series.items()):
+        print(
+            ("\n" if k else "") + f"{name}: " + markdown(res, args.a, args.b, args.detector), end=""
+        )
     if args.json:
         cmd = "python scripts/view_gaps.py " + " ".join(sys.argv[1:])
-        args.json.write_text(json.dumps({"command": cmd, "groups": res}, indent=1) + "\n")
+        out = {"command": cmd, "groups": series[next(iter(series))]}
+        if also:
+            out["also"] = {name: series[name] for name, _ in also}
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
     if args.figure:
-        figure(res, args.a, args.b, args.figure)
+        figure(series, args.a, args.b, args.figure)
 
 
 if __name__ == "__main__":

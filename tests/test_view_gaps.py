@@ -67,9 +67,26 @@ def test_the_difference_is_placed_in_the_far_trials(setup):  # noqa: F811
     clamped, admissible = g["by_clamp"]
     assert (clamped["trials"], clamped["diff"]) == (50, pytest.approx(-40.0))
     assert (admissible["trials"], admissible["diff"]) == (150, 0.0)
+    # the far trials are spread over the three objects, so within objects they still lose
+    # against the same objects' near trials
+    assert g["all"]["within"]["diff"] == pytest.approx(0.0, abs=1e-9)
+    assert far["within"]["diff"] < -20.0 and near["within"]["diff"] > 0.0
     # the label is aimed at the object's origin; MVPNet 5 cm beside it
     assert g["aim_deg"]["label"]["median"] == pytest.approx(0.0, abs=0.01)
     assert 5.0 < g["aim_deg"]["optimized"]["median"] < 15.0
+
+
+def test_within_objects_removes_what_the_objects_explain(setup):  # noqa: F811
+    p, _ = setup(evaluate__detectors=["antipodal"])
+    run = _run(p, 48)
+    pv, c5 = run["per_trial_view"]["similar"], run["per_trial"]["antipodal"]["similar"]["c5"]
+    # make the far trials one object's, so the whole difference is that object's
+    pv["object"] = ["far" if t % 4 == 0 else "near" for t in pv["trial"]]
+    run["per_trial"]["antipodal"]["similar"]["object"] = pv["object"]
+    g = view_gaps.gaps(run, "antipodal", "optimized", "label", [0.05], n_boot=200)["similar"]
+    near, far = g["by_gap"]
+    assert far["diff"] == pytest.approx(-40.0) and far["within"]["diff"] == pytest.approx(0.0)
+    assert near["within"]["diff"] == pytest.approx(0.0) and c5["optimized"][0] == 1
 
 
 def test_the_script_writes_its_table_and_refuses_what_it_cannot_read(setup, tmp_path):  # noqa: F811
@@ -95,6 +112,23 @@ def test_the_script_writes_its_table_and_refuses_what_it_cannot_read(setup, tmp_
         view_gaps.gaps(run, "tsdf", "optimized", "label", [0.1])
     bad = subprocess.run([*cmd[:3], "--bins", "0.2,0.1"], capture_output=True, text=True)
     assert bad.returncode != 0 and "--bins" in bad.stderr
+    # another model's run on the same trials, against the first run's label: one more series
+    other = json.loads(json.dumps(run))
+    for block in (
+        other["per_trial_view"]["similar"]["pose"],
+        other["per_trial"]["antipodal"]["similar"]["c5"],
+    ):
+        block.pop("label")
+    other["per_trial"]["antipodal"]["similar"]["c5"]["optimized"] = [3] * 40  # level with label
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    two = [*cmd, "--name", "first", "--also", f"second={tmp_path / 'other.json'}"]
+    done = subprocess.run(two, capture_output=True, text=True, check=True)
+    assert "first: optimized − label" in done.stdout and "second: optimized − label" in done.stdout
+    saved = json.loads(out.read_text())
+    assert saved["groups"]["similar"]["all"]["diff"] == pytest.approx(-10.0)
+    assert saved["also"]["second"]["similar"]["all"]["diff"] == 0.0
+    bad = subprocess.run([*cmd[:3], "--also", "nameless.json"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "NAME=RUN.json" in bad.stderr
 
 
 def test_b_can_come_from_another_run_on_the_same_trials(setup):  # noqa: F811

@@ -132,3 +132,4 @@ results:                  # `make results` (not a DVC stage): the evaluation at 
 compute:
   scheduler: local
   workers: 2
+  paused_limit_s: 300     # a map whose dask workers all stay paused at their memory limit this long stops with an error

@@ -447,6 +447,12 @@ class ComputeConfig(_Section):
 
     scheduler: str = Field("local", description="local | synchronous | tcp://host:port")
     workers: int = Field(2, ge=1)
+    paused_limit_s: float = Field(
+        300.0,
+        gt=0,
+        description="seconds every dask worker may stay paused at its memory limit, with no "
+        "task finishing, before a map stops with an error (pipeline.parallel.PauseWatch)",
+    )
 
     @model_validator(mode="after")
     def _scheduler(self) -> ComputeConfig:

@@ -11,12 +11,14 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 from tqdm.auto import tqdm
 
 from pipeline.config import ComputeConfig
+from pipeline.errors import MvpError
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -85,6 +87,84 @@ def warn_memory_pauses() -> bool:
     return True
 
 
+#: seconds with no task finished after which a map asks the scheduler for its workers' state
+#: (once per this many seconds while nothing finishes)
+STALL_CHECK_S = 30.0
+#: seconds between polls of the finished-task queue (``as_completed`` itself polls at 0.1 s)
+POLL_S = 0.1
+
+
+class PauseWatch:
+    """Ends a map whose workers are all paused, or gone, for ``limit_s`` with nothing finishing.
+
+    A paused worker (dask's ``distributed.worker.memory.pause``, 80 % of its memory limit) runs
+    nothing; if every worker stays paused the map would wait for ever.  Each worker's warning
+    reaches stderr (:func:`warn_memory_pauses`, local clusters only), but the caller should not
+    have to read logs to learn that its run has stopped: after ``limit_s`` (``compute.
+    paused_limit_s``) of all workers paused and no task finished, :meth:`waited` raises one
+    :class:`~pipeline.errors.MvpError` that says why and what to change.  A ``tcp://``
+    scheduler with no workers left is the same stall (docs/architecture.md, "Parallel maps")."""
+
+    def __init__(
+        self,
+        client: Any,
+        limit_s: float,
+        desc: str,
+        total: int,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.client, self.limit_s, self.desc, self.total, self.clock = (
+            client,
+            limit_s,
+            desc,
+            total,
+            clock,
+        )
+        self.last_done = self.last_check = clock()
+        self.stalled_since: float | None = None
+        self.done = 0
+
+    def progressed(self, n: int) -> None:
+        self.done += n
+        self.last_done = self.clock()
+        self.stalled_since = None
+
+    def waited(self) -> None:
+        """Call while nothing has finished: asks the scheduler at most every
+        :data:`STALL_CHECK_S` seconds, and raises once the workers have all been paused (or
+        absent) for ``limit_s``."""
+        now = self.clock()
+        if now - self.last_done < STALL_CHECK_S or now - self.last_check < STALL_CHECK_S:
+            return
+        self.last_check = now
+        workers = self.client.scheduler_info()["workers"]
+        if workers and not all(w.get("status") == "paused" for w in workers.values()):
+            self.stalled_since = None
+            return
+        if self.stalled_since is None:
+            self.stalled_since = now
+        if now - self.stalled_since < self.limit_s:
+            return
+        left = f"{self.total - self.done} of {self.total} {self.desc} still to run"
+        if not workers:
+            raise MvpError(
+                f"compute.scheduler: the dask scheduler has had no workers for "
+                f"{self.limit_s:.0f} s, with {left}; start workers on it (`dask worker "
+                "<address>`) or use compute.scheduler: local"
+            )
+        mem = [
+            f"{w.get('metrics', {}).get('memory', 0) / 2**30:.1f} of "
+            f"{(w.get('memory_limit') or 0) / 2**30:.1f} GiB"
+            for w in workers.values()
+        ]
+        raise MvpError(
+            f"compute: all {len(workers)} dask workers have been paused for "
+            f"{self.limit_s:.0f} s at dask's memory limit ({', '.join(mem)}), with {left}; "
+            "run with fewer compute.workers (--workers), or give a tcp:// cluster's workers more "
+            "memory (`dask worker --memory-limit`); compute.paused_limit_s sets this wait"
+        )
+
+
 def set_worker_env() -> None:
     """Set the per-process environment (idempotent; call before importing mujoco)."""
     for k, v in WORKER_ENV.items():
@@ -150,11 +230,19 @@ def map_items(
         # Each future is dropped once its result is here.
         del futures
         results: list[Any] = [None] * len(items)
+        watch = PauseWatch(client, compute.paused_limit_s, desc, len(items))
         with tqdm(total=len(items), desc=desc, disable=not progress) as bar:
-            for fut in pending:
-                results[index[fut.key]] = fut.result()
-                fut.release()
-                bar.update()
+            while not pending.is_empty():
+                batch = pending.next_batch(block=False)
+                if not batch:
+                    watch.waited()  # raises if every worker stays paused (class docstring)
+                    time.sleep(POLL_S)
+                    continue
+                for fut in batch:
+                    results[index[fut.key]] = fut.result()
+                    fut.release()
+                watch.progressed(len(batch))
+                bar.update(len(batch))
         return results
     finally:
         client.close()

@@ -126,3 +126,105 @@ def test_the_memory_handler_is_added_once():
         assert added[0].level == logging.WARNING
     finally:
         log.handlers[:] = before
+
+
+def _sleep_a_little(i: int) -> int:
+    import time
+
+    time.sleep(0.05)
+    return i
+
+
+def test_a_map_whose_workers_all_stay_paused_stops_with_one_error(monkeypatch):
+    """Session 36's hang, from the client's side: a worker paused at its memory limit runs
+    nothing. A cluster whose one worker pauses at once (a 200 MB limit, paused at 20 %) must end
+    the map with an error naming the pause and the remedy, not wait for ever."""
+    import dask
+    import pytest
+    from dask.distributed import LocalCluster
+
+    import pipeline.parallel as par
+    from pipeline.errors import MvpError
+
+    monkeypatch.setattr(par, "STALL_CHECK_S", 0.2)
+    with dask.config.set({"distributed.worker.memory.pause": 0.2}):
+        cluster = LocalCluster(
+            n_workers=1,
+            threads_per_worker=1,
+            processes=True,
+            memory_limit="200MB",
+            dashboard_address=None,
+        )
+    try:
+        compute = ComputeConfig(scheduler=cluster.scheduler_address, paused_limit_s=1.0)
+        with pytest.raises(MvpError) as err:
+            map_items(_sleep_a_little, list(range(200)), compute, desc="trials", progress=False)
+    finally:
+        cluster.close()
+    msg = str(err.value)
+    assert "all 1 dask workers have been paused for 1 s" in msg, msg
+    assert "of 200 trials still to run" in msg and "fewer compute.workers" in msg, msg
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class _Scheduler:
+    def __init__(self, statuses: list[str]) -> None:
+        self.statuses, self.asked = statuses, 0
+
+    def scheduler_info(self) -> dict:
+        self.asked += 1
+        w = {"metrics": {"memory": 8 * 2**30}, "memory_limit": 10 * 2**30}
+        return {"workers": {f"tcp://w{i}": {**w, "status": s} for i, s in enumerate(self.statuses)}}
+
+
+def test_the_pause_watch_waits_out_its_limit_and_forgives_progress():
+    import pytest
+
+    from pipeline.errors import MvpError
+    from pipeline.parallel import STALL_CHECK_S, PauseWatch
+
+    clock, sched = _Clock(), _Scheduler(["paused", "paused"])
+    watch = PauseWatch(sched, 300.0, "trials", 10, clock)
+    clock.t = STALL_CHECK_S - 1
+    watch.waited()
+    assert sched.asked == 0  # a task finished less than STALL_CHECK_S ago: nothing asked
+    clock.t = STALL_CHECK_S
+    watch.waited()  # the pause starts counting here
+    clock.t += 299
+    watch.waited()
+    watch.progressed(3)  # a task finished: the workers are not stuck
+    clock.t += 299
+    watch.waited()  # paused again since the last check, not yet for 300 s
+    clock.t += STALL_CHECK_S
+    watch.waited()
+    sched.statuses = ["paused", "running"]  # one worker resumed: the wait restarts
+    clock.t += 400
+    watch.waited()
+    sched.statuses = ["paused", "paused"]
+    clock.t += STALL_CHECK_S
+    watch.waited()
+    clock.t += 300
+    with pytest.raises(MvpError, match=r"all 2 dask workers .* 8\.0 of 10\.0 GiB.* 7 of 10 trials"):
+        watch.waited()
+
+
+def test_the_pause_watch_names_a_scheduler_without_workers():
+    import pytest
+
+    from pipeline.errors import MvpError
+    from pipeline.parallel import STALL_CHECK_S, PauseWatch
+
+    clock, sched = _Clock(), _Scheduler([])
+    watch = PauseWatch(sched, 60.0, "views", 4, clock)
+    clock.t = STALL_CHECK_S
+    watch.waited()
+    clock.t += 60
+    with pytest.raises(MvpError, match=r"no workers for 60 s, with 4 of 4 views still to run"):
+        watch.waited()

@@ -177,6 +177,7 @@ stages:
       - pipeline/inference.py
       - pipeline/io.py
       - pipeline/isa.py
+      - pipeline/model/ensemble.py
       - pipeline/model/loss.py
       - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
@@ -223,6 +224,7 @@ stages:
       - pipeline/io.py
       - pipeline/isa.py
       - pipeline/metrics.py
+      - pipeline/model/ensemble.py
       - pipeline/model/frames.py
       - pipeline/model/mvpnet.py
       - pipeline/model/pointnet2.py

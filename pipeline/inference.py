@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -148,7 +148,8 @@ def params_hash(cfg_model: ModelConfig, cfg_train: TrainConfig) -> str:
 
 @dataclass(frozen=True)
 class LoadedModel:
-    """A trained MVPNet in eval mode (:meth:`MVPNet.for_inference`), with what inference needs
+    """A trained MVPNet in eval mode (:meth:`MVPNet.for_inference`), or an ensemble of several
+    (:class:`pipeline.model.ensemble.Ensemble`, the same interface), with what inference needs
     to prepare its inputs.  ``decision``: the same network traced for batch-1 decisions
     (:mod:`pipeline.model.traced`), which :func:`predict` runs; None where it could not be
     traced (``predict`` then runs ``net``)."""
@@ -174,12 +175,8 @@ def checkpoint_payload(
     }
 
 
-def load_model(
-    checkpoint: Path | str, expected_cfg: ModelConfig | None = None, trace: bool = True
-) -> LoadedModel:
-    """Load ``models/mvpnet.pt``; with ``expected_cfg``, refuse a checkpoint of another config.
-    ``trace``: also trace the network for batch-1 decisions (:func:`trace_for_decisions`)."""
-    path = Path(checkpoint)
+def _read_checkpoint(path: Path) -> dict[str, Any]:
+    """The checkpoint dict at ``path`` (one network's or an ensemble's), or one clear error."""
     if not path.is_file():
         raise MvpError(f"{path}: no checkpoint; run `dvc repro train` or pass --checkpoint")
     try:
@@ -191,6 +188,72 @@ def load_model(
         ) from None
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
         raise MvpError(f"{path}: not an MVPNet checkpoint (format {CHECKPOINT_FORMAT}); retrain it")
+    return ck
+
+
+def _network(path: Path, cfg: ModelConfig, state_dict: dict[str, torch.Tensor]) -> MVPNet:
+    """A network of ``cfg`` with the stored weights, in eval mode."""
+    # the weights come from the checkpoint: do not re-read a backbone file at load time
+    net = build_model(cfg.model_copy(update={"backbone_checkpoint": None}))
+    try:
+        net.load_state_dict(state_dict)
+    except RuntimeError as err:
+        raise MvpError(
+            f"{path}: weights do not fit the stored model config ({err}); retrain it"
+        ) from None
+    return net.eval()
+
+
+def ensemble_payload(paths: Sequence[Path | str]) -> dict[str, Any]:
+    """One checkpoint of the networks at ``paths`` answering as their mean
+    (:class:`pipeline.model.ensemble.Ensemble`, docs/ensemble.md).  The members must share the
+    model config and the input sizes, and differ in their training (``params_hash``); an
+    ensemble among ``paths`` joins with its members."""
+    paths = [Path(p) for p in paths]
+    if len(paths) < 2:
+        raise MvpError(
+            "ensemble: give at least two member checkpoints (--member A.pt --member B.pt)"
+        )
+    cks = [_read_checkpoint(p) for p in paths]
+    ref = cks[0]
+    for p, ck in zip(paths[1:], cks[1:], strict=True):
+        for key in ("model_config", "n_points", "mask_size"):
+            if ck[key] != ref[key]:
+                raise MvpError(
+                    f"{p}: its {key} {ck[key]!r} differs from {paths[0]}'s {ref[key]!r}; an "
+                    "ensemble's members share one model config and input size"
+                )
+    members: list[dict[str, Any]] = []
+    seen: dict[str, Path] = {}
+    for p, ck in zip(paths, cks, strict=True):
+        for sub in ck.get("members") or [ck]:
+            h = str(sub["params_hash"])
+            if h in seen:
+                raise MvpError(
+                    f"{p}: trained with the same params as {seen[h]} (params_hash {h[:12]}), so "
+                    "it is the same network; retrain one with another train.seed"
+                )
+            seen[h] = p
+            members.append({"state_dict": sub["state_dict"], "params_hash": h})
+    blob = "ensemble:" + ",".join(m["params_hash"] for m in members)
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "members": members,
+        "model_config": ref["model_config"],
+        "n_points": int(ref["n_points"]),
+        "mask_size": int(ref["mask_size"]),
+        "params_hash": hashlib.sha256(blob.encode()).hexdigest(),
+    }
+
+
+def load_model(
+    checkpoint: Path | str, expected_cfg: ModelConfig | None = None, trace: bool = True
+) -> LoadedModel:
+    """Load ``models/mvpnet.pt`` (one network, or an ensemble from ``mvp ensemble``); with
+    ``expected_cfg``, refuse a checkpoint of another config.  ``trace``: also trace the network
+    for batch-1 decisions (:func:`trace_for_decisions`)."""
+    path = Path(checkpoint)
+    ck = _read_checkpoint(path)
     cfg = ModelConfig.model_validate(ck["model_config"])
     if expected_cfg is not None and cfg != expected_cfg:
         want = expected_cfg.model_dump(mode="json")
@@ -203,15 +266,13 @@ def load_model(
             f"{path}: trained with another model config ({'; '.join(diff)}); retrain with "
             "`dvc repro train` or use the params that made it"
         )
-    # the weights come from the checkpoint: do not re-read a backbone file at load time
-    net = build_model(cfg.model_copy(update={"backbone_checkpoint": None}))
-    try:
-        net.load_state_dict(ck["state_dict"])
-    except RuntimeError as err:
-        raise MvpError(
-            f"{path}: weights do not fit the stored model config ({err}); retrain it"
-        ) from None
-    net = net.eval().for_inference()  # BatchNorm folded: decisions only, never trained on
+    if "members" in ck:
+        from pipeline.model.ensemble import Ensemble
+
+        members = [_network(path, cfg, m["state_dict"]) for m in ck["members"]]
+        net = Ensemble(members).for_inference()
+    else:  # BatchNorm folded: decisions only, never trained on
+        net = _network(path, cfg, ck["state_dict"]).for_inference()
     n_points, mask_size = int(ck["n_points"]), int(ck["mask_size"])
     decision = trace_for_decisions(net, cfg, n_points, mask_size, str(path)) if trace else None
     return LoadedModel(net, cfg, n_points, mask_size, str(ck["params_hash"]), decision)

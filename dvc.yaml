@@ -52,6 +52,7 @@ stages:
       - pipeline/grasps/collision.py
       - pipeline/grasps/contact_graspnet.py
       - pipeline/grasps/gripper.py
+      - pipeline/grasps/tsdf_detector.py
       - pipeline/grasps/types.py
       - pipeline/io.py
       - pipeline/isa.py
@@ -91,6 +92,7 @@ stages:
       - pipeline/grasps/collision.py
       - pipeline/grasps/contact_graspnet.py
       - pipeline/grasps/gripper.py
+      - pipeline/grasps/tsdf_detector.py
       - pipeline/grasps/types.py
       - pipeline/io.py
       - pipeline/isa.py
@@ -130,6 +132,7 @@ stages:
       - pipeline/grasps/collision.py
       - pipeline/grasps/contact_graspnet.py
       - pipeline/grasps/gripper.py
+      - pipeline/grasps/tsdf_detector.py
       - pipeline/grasps/types.py
       - pipeline/io.py
       - pipeline/isa.py

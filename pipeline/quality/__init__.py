@@ -13,7 +13,7 @@ attributes (see :class:`StoredView`); ``rng`` is the view's own generator, keyed
 The score stage keeps the (K, R) raw scores and their mean over repeats per view.
 
 ``scoring.quality`` names the function: a registered name (:data:`QUALITY`: ``grasp``, the
-default, ``visible_surface`` and ``contact_graspnet``) or a dotted path ``package.module:function`` to a function with
+default, ``visible_surface``, ``tsdf`` and ``contact_graspnet``) or a dotted path ``package.module:function`` to a function with
 the signature above.
 """
 
@@ -134,6 +134,12 @@ def _visible_surface() -> QualityFn:
     return visible_surface_quality
 
 
+def _tsdf() -> QualityFn:
+    from pipeline.quality.tsdf import tsdf_quality
+
+    return tsdf_quality
+
+
 def _contact_graspnet() -> QualityFn:
     from pipeline.grasps.contact_graspnet import require
     from pipeline.quality.contact_graspnet import contact_graspnet_quality
@@ -146,6 +152,7 @@ def _contact_graspnet() -> QualityFn:
 QUALITY: dict[str, Callable[[], QualityFn]] = {
     "grasp": _grasp,
     "visible_surface": _visible_surface,
+    "tsdf": _tsdf,  # the TSDF detector's scores (docs/tsdf_labels.md)
     "contact_graspnet": _contact_graspnet,  # optional extra: `make setup-cgn`
 }
 

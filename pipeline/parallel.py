@@ -113,13 +113,11 @@ class PauseWatch:
         total: int,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.client, self.limit_s, self.desc, self.total, self.clock = (
-            client,
-            limit_s,
-            desc,
-            total,
-            clock,
-        )
+        self.client = client
+        self.limit_s = limit_s
+        self.desc = desc
+        self.total = total
+        self.clock = clock
         self.last_done = self.last_check = clock()
         self.stalled_since: float | None = None
         self.done = 0
@@ -172,13 +170,20 @@ def set_worker_env() -> None:
 
 
 def map_items(
-    fn: Callable[[T], R],
+    fn: Callable[..., R],
     items: Sequence[T],
     compute: ComputeConfig,
     desc: str = "items",
     progress: bool = True,
+    shared: Any = None,
 ) -> list[R]:
     """``[fn(x) for x in items]`` on the configured scheduler, with a progress bar.
+
+    ``shared``: one object every item needs (an evaluation's ``Job``), or None.  Given, each call
+    is ``fn(shared, x)``, and the object goes to each worker once (``Client.scatter`` with
+    ``broadcast=True``), not pickled into every task and unpickled by each: for a trial's Job
+    that was 0.45 MB and ~8 ms a task (docs/architecture.md, "Parallel maps").  Tasks must not
+    mutate it.
 
     A task that raises is retried once on another worker (a killed worker's tasks are resubmitted
     by dask itself); a second failure propagates, so no item is ever silently missing.
@@ -186,7 +191,10 @@ def map_items(
     items = list(items)
     if compute.scheduler == "synchronous" or len(items) == 0:
         set_worker_env()
-        return [fn(x) for x in tqdm(items, desc=desc, disable=not progress)]
+        bar = tqdm(items, desc=desc, disable=not progress)
+        if shared is None:
+            return [fn(x) for x in bar]
+        return [fn(shared, x) for x in bar]
 
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -220,13 +228,19 @@ def map_items(
         if cluster is not None:  # a tcp:// cluster's logs are its owner's
             client.run(quiet_heartbeat_at_close)
             client.run(warn_memory_pauses)
-        futures = client.map(fn, items, pure=False, retries=1)
+        if shared is None:
+            futures = client.map(fn, items, pure=False, retries=1)
+        else:
+            [common] = client.scatter([shared], broadcast=True, hash=False)
+            futures = client.map(fn, [common] * len(items), items, pure=False, retries=1)
+            del common  # the tasks hold it now; it goes when the last of them is released
         index = {f.key: i for i, f in enumerate(futures)}
         pending = as_completed(futures)
         # A future the client still holds keeps its task on the worker: the result and the
-        # task's own arguments (each item a fresh copy there, ~3 MB for an evaluation trial's
-        # job).  Held to the end, they grew each worker by gigabytes over a few thousand trials
-        # until dask paused it, with nothing logged (docs/architecture.md, "Parallel maps").
+        # task's own arguments (each item a fresh copy there; ~3 MB for an evaluation trial
+        # before its Job became ``shared``).  Held to the end, they grew each worker by
+        # gigabytes over a few thousand trials until dask paused it, with nothing logged
+        # (docs/architecture.md, "Parallel maps").
         # Each future is dropped once its result is here.
         del futures
         results: list[Any] = [None] * len(items)

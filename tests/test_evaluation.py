@@ -256,7 +256,7 @@ def test_clamp_and_heuristic_stay_admissible(setup):
 def test_bad_checkpoint_or_detector_fails_before_any_trial(setup, tmp_path, monkeypatch):
     p, ck = setup()
     ran = []
-    monkeypatch.setattr(ev.run, "_task", lambda args: ran.append(args))
+    monkeypatch.setattr(ev.run, "_task", lambda job, args: ran.append(args))
     compute = p.compute
     with pytest.raises(MvpError, match="no checkpoint"):
         ev.evaluate(p, tmp_path / "missing.pt", {}, compute)
@@ -322,3 +322,28 @@ def test_stage_end_to_end_on_a_tiny_profile(setup, tmp_path, params_file):
 
     bad = CliRunner().invoke(app, [*args[:2], str(tmp_path / "nope.pt"), *args[3:]])
     assert bad.exit_code == 2 and "no checkpoint" in bad.output
+
+
+@pytest.mark.slow  # a local cluster and 12 physics views: ~20 s
+def test_trials_on_two_workers_equal_the_synchronous_run(tmp_path, params_file):
+    """The Job reaches the workers once (map_items' shared): each trial and declutter round
+    must come out as it does in this process, poses and outcomes alike."""
+    params = params_file(evaluate__trials=2, evaluate__declutter_rounds=1)
+    p, ck, optima, _ = stage_inputs(tmp_path, params)
+    labels = json.loads(optima.read_text())
+    methods = ("initial", "optimized", "heuristic")
+    runs = {}
+    for scheduler in ("synchronous", "local"):
+        compute = p.compute.model_copy(update={"scheduler": scheduler, "workers": 2})
+        metrics, results = ev.evaluate(p, ck, labels, compute, results_mode=True, methods=methods)
+        runs[scheduler] = metrics, results
+    (ma, a), (mb, b) = runs["synchronous"], runs["local"]
+    assert ma["declutter"] == mb["declutter"] and ma["declutter"]["initial"]["objects"] == 3
+    assert len(a) == len(b) == 4  # 2 trials x 2 groups
+    for ra, rb in zip(a, b, strict=True):
+        assert (ra.group, ra.trial) == (rb.group, rb.trial)
+        assert set(ra.views) == set(rb.views) == set(methods)
+        for m in methods:
+            va, vb = ra.views[m], rb.views[m]
+            np.testing.assert_array_equal(va.cam_pose, vb.cam_pose)
+            assert va.outcomes == vb.outcomes and va.reasons == vb.reasons

@@ -228,3 +228,56 @@ def test_the_pause_watch_names_a_scheduler_without_workers():
     clock.t += 60
     with pytest.raises(MvpError, match=r"no workers for 60 s, with 4 of 4 views still to run"):
         watch.waited()
+
+
+#: how many times this process has unpickled a _Counted (one per copy a worker received)
+_UNPICKLED = {"n": 0}
+
+
+def _rebuild(blob: bytes) -> _Counted:
+    _UNPICKLED["n"] += 1
+    return _Counted(blob)
+
+
+class _Counted:
+    """A payload that counts its unpickling in the process that receives it."""
+
+    def __init__(self, blob: bytes) -> None:
+        self.blob = blob
+
+    def __reduce__(self):
+        return _rebuild, (self.blob,)
+
+
+def _copies_here(shared: _Counted, item: int) -> tuple[int, int, int, int]:
+    """(item, payload size, copies this process has unpickled, pid)."""
+    return item, len(shared.blob), _UNPICKLED["n"], os.getpid()
+
+
+def _copies_in_item(item: tuple[_Counted, int]) -> tuple[int, int, int, int]:
+    return _copies_here(item[0], item[1])
+
+
+def test_shared_object_reaches_each_worker_once():
+    """map_items(shared=...) sends an evaluation's Job once per worker, not inside every task:
+    the workers unpickle it once each, against once per task when each item carries it."""
+    payload = _Counted(bytes(64 * 1024))
+    compute = ComputeConfig(scheduler="local", workers=2)
+    got = map_items(_copies_here, list(range(40)), compute, progress=False, shared=payload)
+    assert [g[0] for g in got] == list(range(40)) and {g[1] for g in got} == {64 * 1024}
+    assert os.getpid() not in {g[3] for g in got}
+    per_worker = {}
+    for _, _, n, pid in got:
+        per_worker[pid] = max(per_worker.get(pid, 0), n)
+    assert set(per_worker.values()) == {1}, per_worker
+    # the same payload inside each item: a copy per task
+    items = [(payload, i) for i in range(40)]
+    got = map_items(_copies_in_item, items, compute, progress=False)
+    assert sum(max(n for _, _, n, p in got if p == pid) for pid in {g[3] for g in got}) == 40
+
+
+def test_shared_object_in_process_in_order():
+    got = map_items(
+        _copies_here, [3, 1, 2], ComputeConfig(scheduler="synchronous"), shared=_Counted(b"ab")
+    )
+    assert [(i, size, pid) for i, size, _, pid in got] == [(i, 2, os.getpid()) for i in (3, 1, 2)]

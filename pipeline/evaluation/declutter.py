@@ -117,8 +117,3 @@ def run_declutter(job: Job, round_: int, detector: DetectFn | None = None, execu
         world.close()
     out["round_s"] = time.perf_counter() - t_round
     return out
-
-
-def _declutter_task(args: tuple[Job, int]) -> dict:
-    job, round_ = args
-    return run_declutter(job, round_)

@@ -135,13 +135,14 @@ def results_params(params: Params) -> Params:
     return params.model_copy(update={"evaluate": ev})
 
 
-def _task(args: tuple) -> Any:
-    """One dask task: a trial ("trial", job, group, i) or a declutter round ("declutter", job, k).
-    Both kinds go through one map_items call, so the workers (and their caches) start once."""
+def _task(job: Job, args: tuple) -> Any:
+    """One dask task: a trial ("trial", group, i) or a declutter round ("declutter", k) of
+    ``job`` (map_items' ``shared``: sent to each worker once).  Both kinds go through one
+    map_items call, so the workers (and their caches) start once."""
     if args[0] == "trial":
-        _, job, group, i = args
+        _, group, i = args
         return T.run_trial(job, group, i)
-    _, job, k = args
+    _, k = args
     return D.run_declutter(job, k)
 
 
@@ -171,9 +172,15 @@ def evaluate(
     if first_trial < 0:
         raise MvpError(f"--first-trial {first_trial}: trials are numbered from 0")
     trials = range(first_trial, first_trial + ev.trials)
-    tasks: list[tuple] = [("trial", job, g, i) for g in job.groups for i in trials]
-    tasks += [("declutter", job, k) for k in range(ev.declutter_rounds)]
-    done = map_items(self_module._task, tasks, compute, desc="evaluate (trials + declutter rounds)")
+    tasks: list[tuple] = [("trial", g, i) for g in job.groups for i in trials]
+    tasks += [("declutter", k) for k in range(ev.declutter_rounds)]
+    done = map_items(
+        self_module._task,
+        tasks,
+        compute,
+        desc="evaluate (trials + declutter rounds)",
+        shared=job,
+    )
     n_trials = len(tasks) - ev.declutter_rounds
     results, declutter = done[:n_trials], done[n_trials:]
     metrics = aggregate(results, declutter, params)

@@ -142,6 +142,24 @@ def test_score_then_optimum(workspace):
         assert png.startswith(b"\x89PNG") and (tmp / "plots2" / name).read_bytes() == png
 
 
+def test_score_with_the_tsdf_quality(workspace):
+    """`scoring.quality: tsdf` through the stage: the views' clouds become masked depth images
+    the TSDF detector scores; an unseen view scores 0, the same seed the same bytes."""
+    tmp, views, params = workspace
+    raw = yaml.safe_load(params.read_text())
+    raw["scoring"]["quality"] = "tsdf"
+    params.write_text(yaml.safe_dump(raw))
+    out = {}
+    for name in ("a", "b"):
+        r = run("score", "--views", views, "--scores", tmp / name, "--params", params)
+        assert r.exit_code == 0, r.output
+        out[name] = zarr.open_group(str(tmp / name), mode="r")
+    box = out["a"]["boxa/raw"][:]
+    assert box.shape == (K, 2) and np.all((box >= 0) & (box <= 1)) and box.max() > 0
+    np.testing.assert_array_equal(out["b"]["boxa/raw"][:], box)
+    np.testing.assert_array_equal(out["a"]["hidden/aggregate"][:], 0.0)
+
+
 def test_failed_figure_leaves_no_optima(workspace, monkeypatch):
     """The figures are drawn before anything is written: a figure that fails leaves neither
     optima.json nor the plots folder for DVC to take as finished."""

@@ -5,7 +5,8 @@ Run from the repo root (no pipeline outputs needed):
 
 For each of the ``evaluate`` stage's trial draws (object, pose, distractors, settled S0) it
 renders ``--views`` random admissible views, scores each with ``scoring.quality`` and runs the
-antipodal detector, executing its top ``evaluate.top_n`` candidates in MuJoCo.  It prints the
+``--detector`` (default antipodal), executing its top ``evaluate.top_n`` candidates in MuJoCo.
+``-S scoring.quality=tsdf --detector tsdf`` asks the same of the TSDF detector's own score.  It prints the
 Spearman correlation between a view's quality and its physical SR-5 (pooled, and within trials:
 the mean of per-trial correlations, which removes "this object is easy" from the pooled figure),
 SR-5 by quality quartile, and the failure reasons per quartile; the last line is a JSON object.
@@ -43,13 +44,13 @@ def trial_views(args: tuple) -> list[dict]:
     from pipeline.rng import item_rng
     from pipeline.views import camera_poses, sample_positions
 
-    job, group, trial, n_views = args
+    job, group, trial, n_views, detector = args
     params = job.params
     _, placements, rng = ev.draw_scene(job, group, trial)
     obj, scale = placements[0].obj, placements[0].scale
     world = ev.World(params, placements)
     quality = get_quality(params.scoring.quality)
-    detect = ev.DETECTORS["antipodal"]
+    detect = ev.DETECTORS[detector]
     execute = ev.default_executor()
     sub = functools.partial(item_rng, params.seed, "quality_physics", group, trial)
     out = []
@@ -103,6 +104,7 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--group", default="similar", choices=("similar", "novel"))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--detector", default="antipodal", choices=("antipodal", "tsdf"))
     ap.add_argument(
         "-S",
         "--set",
@@ -126,7 +128,7 @@ def main() -> None:
         r
         for rs in map_items(
             trial_views,
-            [(job, a.group, i, a.views) for i in range(a.trials)],
+            [(job, a.group, i, a.views, a.detector) for i in range(a.trials)],
             compute,
             desc="trials",
         )
@@ -157,6 +159,8 @@ def main() -> None:
         print(f"quartile {b + 1}: {by_q[f'q{b + 1}']}")
     res = {
         "views": len(rows),
+        "quality": params.scoring.quality,
+        "detector": a.detector,
         "rho": float(rho),
         "p": float(p),
         "rho_within_trials_mean": float(np.mean(within)) if within else None,

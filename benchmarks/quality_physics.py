@@ -9,7 +9,8 @@ renders ``--views`` random admissible views, scores each with ``scoring.quality`
 ``-S scoring.quality=tsdf --detector tsdf`` asks the same of the TSDF detector's own score.  It prints the
 Spearman correlation between a view's quality and its physical SR-5 (pooled, and within trials:
 the mean of per-trial correlations, which removes "this object is easy" from the pooled figure),
-SR-5 by quality quartile, and the failure reasons per quartile; the last line is a JSON object.
+SR-5 by quality quartile, and the failure reasons per quartile; both correlations come with 95 %
+bootstrap intervals over trials.  The last line is a JSON object.
 The ``evaluate`` stage reports the same pooled correlation over its own views (target rho >= 0.3).
 """
 
@@ -30,6 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from pipeline.config import ComputeConfig, load_params  # noqa: E402
+
+BOOTSTRAP = 1000  # resamples of the trials for the correlations' intervals
 
 
 def trial_views(args: tuple) -> list[dict]:
@@ -138,12 +141,28 @@ def main() -> None:
     q = np.array([r["quality"] for r in rows])
     s = np.array([r["sr5"] for r in rows])
     rho, p = spearman(q, s)
-    within = []
-    for tr in sorted({r["trial"] for r in rows}):
-        qi = np.array([r["quality"] for r in rows if r["trial"] == tr])
-        si = np.array([r["sr5"] for r in rows if r["trial"] == tr])
-        if np.ptp(qi) > 0 and np.ptp(si) > 0:
-            within.append(spearman(qi, si)[0])
+    trials = sorted({r["trial"] for r in rows})
+    by_trial = {
+        tr: (
+            np.array([r["quality"] for r in rows if r["trial"] == tr]),
+            np.array([r["sr5"] for r in rows if r["trial"] == tr]),
+        )
+        for tr in trials
+    }
+    within = [
+        spearman(qi, si)[0] for qi, si in by_trial.values() if np.ptp(qi) > 0 and np.ptp(si) > 0
+    ]
+    # 95 % bootstrap intervals over trials (the unit the views are drawn in), seeded
+    boot = np.random.default_rng(0)
+    pooled_b, within_b = [], []
+    for _ in range(BOOTSTRAP):
+        pick = boot.integers(0, len(trials), size=len(trials))
+        qb = np.concatenate([by_trial[trials[i]][0] for i in pick])
+        sb = np.concatenate([by_trial[trials[i]][1] for i in pick])
+        if np.ptp(qb) > 0 and np.ptp(sb) > 0:
+            pooled_b.append(spearman(qb, sb)[0])
+        if within:
+            within_b.append(float(np.mean(boot.choice(within, size=len(within)))))
     quart = np.quantile(q, [0.25, 0.5, 0.75])
     bins = np.searchsorted(quart, q, side="right")
     by_q = {}
@@ -163,15 +182,20 @@ def main() -> None:
         "detector": a.detector,
         "rho": float(rho),
         "p": float(p),
+        "rho_ci": [float(v) for v in np.percentile(pooled_b, [2.5, 97.5])],
         "rho_within_trials_mean": float(np.mean(within)) if within else None,
+        "rho_within_trials_ci": [float(v) for v in np.percentile(within_b, [2.5, 97.5])]
+        if within_b
+        else None,
         "trials_with_spread": len(within),
         "sr5": 100 * float(s.mean()),
         "by_quartile": by_q,
         "seconds": seconds,
     }
     print(
-        f"Spearman(quality, SR-5) = {rho:.3f} pooled over {len(rows)} views "
-        f"(p {p:.2g}); within trials {res['rho_within_trials_mean']}"
+        f"Spearman(quality, SR-5) = {rho:.3f} {np.round(res['rho_ci'], 3).tolist()} pooled over "
+        f"{len(rows)} views (p {p:.2g}); within trials {res['rho_within_trials_mean']} "
+        f"{res['rho_within_trials_ci']} (95 % bootstrap over trials)"
     )
     print(json.dumps(res))
 

@@ -52,6 +52,7 @@ stages:
       - pipeline/grasps/collision.py
       - pipeline/grasps/contact_graspnet.py
       - pipeline/grasps/gripper.py
+      - pipeline/grasps/physics.py
       - pipeline/grasps/tsdf_detector.py
       - pipeline/grasps/types.py
       - pipeline/io.py
@@ -68,11 +69,19 @@ stages:
       - pipeline/scoring.py
       - pipeline/sim/camera.py
       - pipeline/sim/catalog.py
+      - pipeline/sim/layout.py
+      - pipeline/sim/names.py
+      - pipeline/sim/scene.py
       - ${objects.mesh_dir}
     params:
       - seed
-      - objects.mesh_dir
+      - objects  # scoring.quality: physics rebuilds each object (mass, friction) in the scene
+      - scene
+      - camera
       - scoring
+      - evaluate.grip_force_n  # physics: the evaluation's gripper and its top-n
+      - evaluate.lift_m
+      - evaluate.top_n
     outs:
       - data/scores
 
@@ -92,6 +101,7 @@ stages:
       - pipeline/grasps/collision.py
       - pipeline/grasps/contact_graspnet.py
       - pipeline/grasps/gripper.py
+      - pipeline/grasps/physics.py
       - pipeline/grasps/tsdf_detector.py
       - pipeline/grasps/types.py
       - pipeline/io.py
@@ -108,6 +118,10 @@ stages:
       - pipeline/rng.py
       - pipeline/scoring.py
       - pipeline/sim/camera.py
+      - pipeline/sim/catalog.py
+      - pipeline/sim/layout.py
+      - pipeline/sim/names.py
+      - pipeline/sim/scene.py
     params:
       - optimum
     outs:
@@ -132,6 +146,7 @@ stages:
       - pipeline/grasps/collision.py
       - pipeline/grasps/contact_graspnet.py
       - pipeline/grasps/gripper.py
+      - pipeline/grasps/physics.py
       - pipeline/grasps/tsdf_detector.py
       - pipeline/grasps/types.py
       - pipeline/io.py
@@ -158,6 +173,9 @@ stages:
       - render
       - samples
       - scoring  # samples.label: scene scores its candidate views
+      - evaluate.grip_force_n  # ... with the evaluation's gripper under scoring.quality: physics
+      - evaluate.lift_m
+      - evaluate.top_n
     outs:
       - data/samples.zarr
     metrics:

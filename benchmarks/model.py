@@ -89,7 +89,7 @@ def oracle(params: Params) -> tuple[float, dict, list]:
     from pipeline.sim.scene import Placement, build_spec, object_geom_ids
     from pipeline.views import camera_poses, sample_positions
 
-    quality = get_quality(params.scoring.quality)
+    quality = get_quality(params.scoring.quality, params)
     with tempfile.TemporaryDirectory() as tmp:
         obj = box_object(Path(tmp), params)
         pose = canonical_pose(obj, params.scene, params.camera)

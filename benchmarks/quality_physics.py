@@ -52,7 +52,7 @@ def trial_views(args: tuple) -> list[dict]:
     _, placements, rng = ev.draw_scene(job, group, trial)
     obj, scale = placements[0].obj, placements[0].scale
     world = ev.World(params, placements)
-    quality = get_quality(params.scoring.quality)
+    quality = get_quality(params.scoring.quality, params)
     detect = ev.DETECTORS[detector]
     execute = ev.default_executor()
     sub = functools.partial(item_rng, params.seed, "quality_physics", group, trial)

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import zarr
 
-from pipeline.config import ComputeConfig, ScoringConfig
+from pipeline.config import ComputeConfig, Params, ScoringConfig
 from pipeline.dataset.schema import VIEW_ARRAYS, VIEW_YAW
 from pipeline.errors import MvpError
 from pipeline.io import atomic_dir
@@ -115,10 +115,13 @@ def score_object(
     cfg: ScoringConfig,
     seed: int,
     mesh_root: Path | str | None = None,
+    params: Params | None = None,
 ) -> dict[str, np.ndarray]:
     """Score every view of one object group (``data/views/<object_id>``).
 
-    Returns ``raw`` (K, R) float64 and ``aggregate`` (K,) float64, both in [0, 1].
+    ``params``: the run's, for the qualities that read more than ``scoring``
+    (:data:`pipeline.quality.NEEDS_PARAMS`).  Returns ``raw`` (K, R) float64 and ``aggregate``
+    (K,) float64, both in [0, 1].
     """
     path = Path(views_group_path)
     object_id = path.name
@@ -127,7 +130,7 @@ def score_object(
     except Exception as err:
         raise MvpError(f"{path}: not a Zarr object group ({type(err).__name__})") from None
     data = load_object(group, str(path))
-    quality = get_quality(cfg.quality)
+    quality = get_quality(cfg.quality, params)
     root = Path(mesh_root) if mesh_root is not None else None
     K = data["cam_pose"].shape[0]
     raw = np.zeros((K, cfg.repeats))
@@ -145,18 +148,19 @@ def score_all(
     seed: int,
     mesh_root: Path | str | None = None,
     progress: bool = True,
+    params: Params | None = None,
 ) -> list[str]:
     """Score all objects of ``views_dir`` in parallel; write ``out_dir`` atomically.
 
-    Returns the object ids written.  The quality name is resolved up front, so a typo fails
-    before any worker starts.
+    Returns the object ids written.  The quality name is resolved up front, so a typo (or a
+    quality that needs ``params`` called without them) fails before any worker starts.
     """
-    get_quality(cfg.quality)
+    get_quality(cfg.quality, params)
     views = open_views(views_dir)
     ids = object_ids(views)
     if not ids:
         raise MvpError(f"{views_dir}: holds no object groups; run `mvp render` first")
-    fn = functools.partial(score_object, cfg=cfg, seed=seed, mesh_root=mesh_root)
+    fn = functools.partial(score_object, cfg=cfg, seed=seed, mesh_root=mesh_root, params=params)
     results = map_items(fn, [Path(views_dir) / i for i in ids], compute, "score", progress)
     with atomic_dir(out_dir) as tmp:
         root = zarr.open_group(str(tmp), mode="w")

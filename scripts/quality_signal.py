@@ -42,7 +42,7 @@ def main() -> None:
     a = ap.parse_args()
     p = load_params(a.params)
     cfg = p.scoring.model_copy(update={"quality": a.quality})
-    fn = get_quality(cfg.quality)
+    fn = get_quality(cfg.quality, p.model_copy(update={"scoring": cfg}))
     views = open_views(a.views)
     ids = object_ids(views)
     pick = [ids[i] for i in np.linspace(0, len(ids) - 1, a.objects).round().astype(int)]

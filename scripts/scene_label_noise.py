@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> dict:
     root = zarr.open_group(args.store, mode="r")
     pool = Pool(params, list(root.attrs["object_ids"]))
     lay = Layout.from_config(params.scene)
-    quality = get_quality(params.scoring.quality)
+    quality = get_quality(params.scoring.quality, params)
     g = root["train"]
     index_of = split_indices(params)["train"]
     agree, rho, gap = [], [], []

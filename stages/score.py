@@ -38,7 +38,7 @@ def score(
         from pipeline.sim.catalog import mesh_root as catalog_root
 
         root = catalog_root(p.objects)
-    ids = score_all(views, scores, p.scoring, compute, p.seed, root)
+    ids = score_all(views, scores, p.scoring, compute, p.seed, root, params=p)
     typer.echo(
         f"score: {len(ids)} objects ({p.scoring.quality}, {p.scoring.repeats} repeats) -> {scores}"
     )

@@ -128,7 +128,7 @@ class Pool:
         if not hasattr(self, "_quality"):
             from pipeline.quality import get_quality
 
-            self._quality = get_quality(params.scoring.quality)
+            self._quality = get_quality(params.scoring.quality, params)
         return self._quality
 
     def candidate_view(

@@ -15,7 +15,6 @@ import numpy as np
 from pipeline.evaluation.relook import estimated_centre, predict_view
 from pipeline.evaluation.world import (
     DETECTORS,
-    SETTLE_STEPS,
     DetectFn,
     Job,
     World,
@@ -102,7 +101,7 @@ def run_declutter(job: Job, round_: int, detector: DetectFn | None = None, execu
                     else:
                         fails += 1
                     physics.park(world.model, world.data)
-                    physics.settle(world.model, world.data, SETTLE_STEPS // 2)
+                    physics.settle(world.model, world.data, physics.SETTLE_STEPS // 2)
                     if ok:
                         break
             c = declutter_counts(log, DECLUTTER_OBJECTS)

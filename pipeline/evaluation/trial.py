@@ -148,7 +148,7 @@ def run_trial(
     ev = params.evaluate
     detectors = dict(detectors) if detectors is not None else resolve_detectors(ev.detectors)
     executor = executor or default_executor()
-    quality_fn = quality_fn or get_quality(params.scoring.quality)
+    quality_fn = quality_fn or get_quality(params.scoring.quality, params)
     methods = tuple(methods or job.methods or R.METHODS)
     t_trial = time.perf_counter()
     j, placements, rng = draw_scene(job, group, trial)

@@ -27,7 +27,6 @@ from pipeline.grasps.types import Grasps
 from pipeline.rng import Stream, item_rng
 
 GROUPS = ("similar", "novel")
-SETTLE_STEPS = 300  # 0.6 s: the drawn pose settles on the table before S0 is captured
 
 
 # ---- views and detectors -----------------------------------------------------------------------
@@ -174,23 +173,18 @@ class World:
     """One compiled scene (objects + gripper), its physics data, S0 and one renderer."""
 
     def __init__(self, params: Params, placements: list) -> None:
-        import mujoco
-
         from pipeline.grasps import physics
         from pipeline.render import ViewRenderer
         from pipeline.sim.camera import Intrinsics
         from pipeline.sim.layout import Layout
-        from pipeline.sim.scene import build_spec, object_geom_ids
+        from pipeline.sim.scene import object_geom_ids
 
         self.params = params
         self.layout = Layout.from_config(params.scene)
-        spec = build_spec(params.scene, params.camera, placements)
-        physics.add_gripper(spec, params.evaluate.grip_force_n)
-        self.model = spec.compile()
-        self.data = mujoco.MjData(self.model)
-        mujoco.mj_forward(self.model, self.data)
-        physics.settle(self.model, self.data, SETTLE_STEPS)
-        self.s0 = physics.capture(self.model, self.data)
+        self.scene = physics.build_scene(
+            params.scene, params.camera, placements, params.evaluate.grip_force_n
+        )
+        self.model, self.data, self.s0 = self.scene.model, self.scene.data, self.scene.s0
         self.K = Intrinsics.from_config(params.camera)
         self.geoms = [object_geom_ids(self.model, i) for i in range(len(placements))]
         self.renderer = ViewRenderer(self.model, params.camera)
@@ -255,21 +249,20 @@ class World:
         self, view: View, grasps: Grasps, top_n: int, executor, target: int = 0, reset: bool = True
     ) -> list[tuple[bool, str]]:
         """Execute up to ``top_n`` candidates from S0 (reset before each); (success, reason)."""
+        from pipeline.grasps.physics import execute_top
+
         t = time.perf_counter()
-        T_cam = cam_matrix(view.cam_pose)
-        out = []
-        for k in range(min(top_n, len(grasps))):
-            if reset:
-                self.reset()
-            r = executor(
-                self.model,
-                self.data,
-                T_cam @ grasps.poses[k],
-                float(grasps.widths[k]),
-                self.params.evaluate,
-                self.body_name(target),
-            )
-            out.append((bool(r.success), str(r.reason)))
+        out = execute_top(
+            self.scene,
+            cam_matrix(view.cam_pose),
+            grasps.poses,
+            grasps.widths,
+            top_n,
+            self.params.evaluate,
+            self.body_name(target),
+            executor,
+            reset,
+        )
         self.timers["physics_s"] += time.perf_counter() - t
         self.timers["grasps"] += len(out)
         return out

@@ -83,6 +83,7 @@ SETTLED_LAG_M: Final = 0.003  # ... and this far after the dwell
 CLOSE_S: Final = 0.35  # fingers close 4 cm at ~0.2 m/s, then settle on the object
 HOLD_S: Final = 1.0
 LIFT_TOLERANCE: Final = 0.8  # success: raised >= 0.8 x lift_m (docs/findings.md prototype)
+SETTLE_STEPS: Final = 300  # 0.6 s: a placed scene settles on the table before S0 is captured
 
 REASONS: Final = ("success", "pregrasp_collision", "approach_contact", "no_contact", "dropped")
 
@@ -242,6 +243,57 @@ def settle(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> float:
     if steps:
         mujoco.mj_step(model, data, nstep=int(steps))
     return float(np.abs(data.qvel).max()) if model.nv else 0.0
+
+
+@dataclass(frozen=True)
+class GraspScene:
+    """A compiled scene with the gripper, settled, and its captured state S0.
+
+    model, data: MuJoCo's; s0: :func:`capture` after :data:`SETTLE_STEPS` steps.  Built by
+    :func:`build_scene`; the evaluation's world and the ``physics`` view quality
+    (:mod:`pipeline.quality.physics`) both execute their grasps from here."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    s0: np.ndarray
+
+
+def build_scene(scene, camera, placements, grip_force_n: float) -> GraspScene:
+    """``placements`` (``pipeline.sim.scene.Placement``, the first the target) in ``scene``
+    with the gripper added, compiled, settled for :data:`SETTLE_STEPS` steps and captured."""
+    from pipeline.sim.scene import build_spec
+
+    spec = build_spec(scene, camera, placements)
+    add_gripper(spec, grip_force_n)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    settle(model, data, SETTLE_STEPS)
+    return GraspScene(model, data, capture(model, data))
+
+
+def execute_top(
+    gs: GraspScene,
+    T_cam: np.ndarray,
+    poses: np.ndarray,
+    widths: np.ndarray,
+    top_n: int,
+    cfg: EvaluateConfig,
+    object_body: str = names.object_body(0),
+    executor=None,
+    reset_first: bool = True,
+) -> list[tuple[bool, str]]:
+    """Execute the first ``top_n`` of ``poses`` ((N, 4, 4), camera frame ``T_cam``, (4, 4)
+    world <- camera) at ``widths``, each from S0 (restored before each when ``reset_first``);
+    (success, reason) per grasp executed.  ``executor`` defaults to :func:`execute_grasp`."""
+    executor = executor or execute_grasp
+    out = []
+    for k in range(min(int(top_n), len(poses))):
+        if reset_first:
+            reset(gs.model, gs.data, gs.s0)
+        r = executor(gs.model, gs.data, T_cam @ poses[k], float(widths[k]), cfg, object_body)
+        out.append((bool(r.success), str(r.reason)))
+    return out
 
 
 # ---- execution ----------------------------------------------------------------------------------

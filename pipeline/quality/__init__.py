@@ -13,8 +13,10 @@ attributes (see :class:`StoredView`); ``rng`` is the view's own generator, keyed
 The score stage keeps the (K, R) raw scores and their mean over repeats per view.
 
 ``scoring.quality`` names the function: a registered name (:data:`QUALITY`: ``grasp``, the
-default, ``visible_surface``, ``tsdf`` and ``contact_graspnet``) or a dotted path ``package.module:function`` to a function with
-the signature above.
+default, ``visible_surface``, ``tsdf``, ``contact_graspnet``, and ``physics`` and
+``physics_tsdf``, which execute the view's grasps in MuJoCo and so also read the ``scene``,
+``objects`` and ``evaluate`` params) or a dotted path ``package.module:function`` to a function
+with the signature above.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.config import ScoringConfig
+from pipeline.config import Params, ScoringConfig
 from pipeline.errors import MvpError
 from pipeline.geometry import quat_to_matrix, table_plane
 
@@ -122,25 +124,25 @@ def scene_view(
 ViewObservation = StoredView
 
 
-def _grasp() -> QualityFn:
+def _grasp(params: Params | None = None) -> QualityFn:
     from pipeline.quality.grasp import grasp_quality
 
     return grasp_quality
 
 
-def _visible_surface() -> QualityFn:
+def _visible_surface(params: Params | None = None) -> QualityFn:
     from pipeline.quality.visible_surface import visible_surface_quality
 
     return visible_surface_quality
 
 
-def _tsdf() -> QualityFn:
+def _tsdf(params: Params | None = None) -> QualityFn:
     from pipeline.quality.tsdf import tsdf_quality
 
     return tsdf_quality
 
 
-def _contact_graspnet() -> QualityFn:
+def _contact_graspnet(params: Params | None = None) -> QualityFn:
     from pipeline.grasps.contact_graspnet import require
     from pipeline.quality.contact_graspnet import contact_graspnet_quality
 
@@ -149,18 +151,39 @@ def _contact_graspnet() -> QualityFn:
     return contact_graspnet_quality
 
 
-QUALITY: dict[str, Callable[[], QualityFn]] = {
+def _physics(params: Params | None = None) -> QualityFn:
+    from pipeline.quality.physics import physics_quality_fn
+
+    return physics_quality_fn(params, "antipodal")
+
+
+def _physics_tsdf(params: Params | None = None) -> QualityFn:
+    from pipeline.quality.physics import physics_quality_fn
+
+    return physics_quality_fn(params, "tsdf")
+
+
+QUALITY: dict[str, Callable[[Params | None], QualityFn]] = {
     "grasp": _grasp,
     "visible_surface": _visible_surface,
     "tsdf": _tsdf,  # the TSDF detector's scores (docs/tsdf_labels.md)
     "contact_graspnet": _contact_graspnet,  # optional extra: `make setup-cgn`
+    # grasps executed in MuJoCo (docs/physics_labels.md); they need the params
+    "physics": _physics,
+    "physics_tsdf": _physics_tsdf,
 }
 
+# the qualities that read params beyond ``scoring`` (the scene, objects and evaluate sections)
+NEEDS_PARAMS = frozenset({"physics", "physics_tsdf"})
 
-def get_quality(name: str) -> QualityFn:
-    """Resolve ``scoring.quality``: a name in :data:`QUALITY` or ``package.module:function``."""
+
+def get_quality(name: str, params: Params | None = None) -> QualityFn:
+    """Resolve ``scoring.quality``: a name in :data:`QUALITY` or ``package.module:function``.
+
+    ``params`` are the run's: the qualities of :data:`NEEDS_PARAMS` are bound to them, and
+    raise :class:`MvpError` without them."""
     if name in QUALITY:
-        return QUALITY[name]()
+        return QUALITY[name](params)
     if ":" in name:
         module_name, _, attr = name.partition(":")
         try:

@@ -43,6 +43,9 @@ train:
   step_size: 20           # the tiny runs' schedule before the default became 2 (no decay in 2 epochs)
 evaluate:
   trials: 3
+  top_n: 5                # the score stage lists these three (scoring.quality: physics), so DVC needs them here
+  grip_force_n: 20.0
+  lift_m: 0.1
   oracle_views: 4
   correlation_views: 10
   declutter_rounds: 1

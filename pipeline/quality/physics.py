@@ -95,18 +95,17 @@ def _scene(view: StoredView, params: Params):
     return _SCENES[key]
 
 
-def _detect(view: StoredView, rng: np.random.Generator, cfg: ScoringConfig, detector: Detector):
+def _detector(view: StoredView, cfg: ScoringConfig, detector: Detector):
+    """``rng -> Grasps``: one pass of ``detector`` over the stored view."""
     if detector == "antipodal":
         from pipeline.grasps import antipodal
 
-        return antipodal.detect(view.obj_points, view.scene_points, rng, cfg, view.table_plane())
-    from pipeline.grasps.tsdf_detector import detect_tsdf
-    from pipeline.quality.tsdf import view_image
+        table = view.table_plane()
+        return lambda rng: antipodal.detect(view.obj_points, view.scene_points, rng, cfg, table)
+    from pipeline.quality.tsdf import detect_view, view_image
 
-    depth, mask = view_image(view)
-    fx, fy, cx, cy, _, _ = view.intrinsics()
-    scene = np.asarray(view.scene_points, dtype=np.float64).reshape(-1, 3)
-    return detect_tsdf(depth, mask, (fx, fy, cx, cy), scene, rng, view.table_plane())
+    image = view_image(view)
+    return lambda rng: detect_view(view, rng, image)
 
 
 def physics_quality(
@@ -125,9 +124,10 @@ def physics_quality(
     T_cam[:3, :3] = view.cam_rotation()
     T_cam[:3, 3] = view.cam_pose[:3]
     top_n = params.evaluate.top_n
+    detect = _detector(view, cfg, detector)
     out = np.zeros(cfg.repeats)
     for r in range(cfg.repeats):
-        g = _detect(view, rng, cfg, detector)
+        g = detect(rng)
         done = execute_top(
             gs, T_cam, g.poses, g.widths, top_n, params.evaluate, names.object_body(0)
         )

@@ -56,14 +56,25 @@ def view_image(view: StoredView) -> tuple[np.ndarray, np.ndarray]:
     return depth, mask
 
 
-def tsdf_quality(view: StoredView, rng: np.random.Generator, cfg: ScoringConfig) -> np.ndarray:
-    """(cfg.repeats,) top-k mean TSDF-detector grasp scores of one view, in [0, 1]."""
-    depth, mask = view_image(view)
+def detect_view(
+    view: StoredView,
+    rng: np.random.Generator,
+    image: tuple[np.ndarray, np.ndarray] | None = None,
+):
+    """One TSDF-detector pass over the stored view: its :class:`pipeline.grasps.types.Grasps`.
+
+    ``image`` is :func:`view_image`'s (depth, mask) of the view, computed once by a caller that
+    detects several times; None computes it here."""
+    depth, mask = view_image(view) if image is None else image
     fx, fy, cx, cy, _, _ = view.intrinsics()
     scene = np.asarray(view.scene_points, dtype=np.float64).reshape(-1, 3)
-    table = view.table_plane()
+    return detect_tsdf(depth, mask, (fx, fy, cx, cy), scene, rng, view.table_plane())
+
+
+def tsdf_quality(view: StoredView, rng: np.random.Generator, cfg: ScoringConfig) -> np.ndarray:
+    """(cfg.repeats,) top-k mean TSDF-detector grasp scores of one view, in [0, 1]."""
+    image = view_image(view)
     out = np.zeros(cfg.repeats)
     for r in range(cfg.repeats):
-        g = detect_tsdf(depth, mask, (fx, fy, cx, cy), scene, rng, table)
-        out[r] = top_k_mean(g.scores, cfg.top_k)
+        out[r] = top_k_mean(detect_view(view, rng, image).scores, cfg.top_k)
     return out

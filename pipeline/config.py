@@ -164,6 +164,14 @@ class ScoringConfig(_Section):
         description="antipodal: grasps are weighted by exp(-(d / sigma)^2), d = grasp centre to "
         "the observed cloud's centroid (gravity torque about the closing axis); 0 = off",
     )
+    refine: str | None = Field(
+        None,
+        description="a second quality (e.g. physics) run on each object's refine_top best views "
+        "by `quality`; those views score it and the others 0 (docs/physics_labels.md)",
+    )
+    refine_top: int = Field(
+        32, ge=1, description="views per object (per rendered yaw) that `refine` scores"
+    )
 
 
 class OptimumConfig(_Section):

@@ -6,11 +6,20 @@ with one subgroup per object id holding
 ==============  ============  ===========================================================
 ``raw``         (K, R) f8     quality per view and repeat (R = ``scoring.repeats``)
 ``aggregate``   (K,) f8       mean over repeats: the view's score (paper §III-A-1)
+``proxy``       (K,) f8       with ``scoring.refine``: each view's ``scoring.quality`` score
 ==============  ============  ===========================================================
 
-Root attributes: ``object_ids``, ``quality``, ``repeats``, ``top_k``, ``seed``.  Each view draws
-from ``pipeline.rng.view_rng(seed, object_id, k)``, so the bytes do not
-depend on the worker count or the scheduling order; no timestamps are stored.
+Root attributes: ``object_ids``, ``quality``, ``repeats``, ``top_k``, ``seed`` (and ``refine``,
+``refine_top`` when set).  Each view draws from ``pipeline.rng.view_rng(seed, object_id, k)``,
+so the bytes do not depend on the worker count or the scheduling order; no timestamps are
+stored.
+
+``scoring.refine`` names a second, costlier quality (``physics``): ``scoring.quality`` scores
+every view, then ``refine`` scores each object's ``scoring.refine_top`` best views by that score
+(per rendered yaw), and ``raw`` / ``aggregate`` hold the refined scores, 0 for the views it did
+not score.  A refined view draws from its own fresh ``view_rng``, the generator a whole run of
+``scoring.quality: <refine>`` gives it, so it scores exactly what that run would
+(docs/physics_labels.md, "Physics on the proxy's best views").
 """
 
 from __future__ import annotations
@@ -31,6 +40,7 @@ from pipeline.quality import StoredView, check_scores, get_quality
 from pipeline.rng import view_rng
 
 SCORE_ARRAYS = ("raw", "aggregate")
+PROXY = "proxy"  # with scoring.refine: the first quality's aggregate
 
 
 def open_views(views_dir: Path | str) -> zarr.Group:
@@ -121,7 +131,8 @@ def score_object(
 
     ``params``: the run's, for the qualities that read more than ``scoring``
     (:data:`pipeline.quality.NEEDS_PARAMS`).  Returns ``raw`` (K, R) float64 and ``aggregate``
-    (K,) float64, both in [0, 1].
+    (K,) float64, both in [0, 1]; with ``cfg.refine`` these are the refined scores and ``proxy``
+    (K,) holds ``cfg.quality``'s aggregate.
     """
     path = Path(views_group_path)
     object_id = path.name
@@ -130,14 +141,58 @@ def score_object(
     except Exception as err:
         raise MvpError(f"{path}: not a Zarr object group ({type(err).__name__})") from None
     data = load_object(group, str(path))
-    quality = get_quality(cfg.quality, params)
     root = Path(mesh_root) if mesh_root is not None else None
     K = data["cam_pose"].shape[0]
-    raw = np.zeros((K, cfg.repeats))
-    for k in range(K):
+    raw = _score_views(data, object_id, range(K), cfg, seed, root, params, "scoring.quality")
+    if cfg.refine is None:
+        return {"raw": raw, "aggregate": raw.mean(axis=1)}
+    proxy = raw.mean(axis=1)
+    ref_cfg = cfg.model_copy(update={"quality": cfg.refine})
+    refined = _score_views(
+        data,
+        object_id,
+        refine_views(proxy, data.get(VIEW_YAW), cfg.refine_top),
+        ref_cfg,
+        seed,
+        root,
+        params,
+        "scoring.refine",
+    )
+    return {"raw": refined, "aggregate": refined.mean(axis=1), PROXY: proxy}
+
+
+def refine_views(proxy: np.ndarray, yaws: np.ndarray | None, top: int) -> list[int]:
+    """The views ``scoring.refine`` scores: the ``top`` best by ``proxy`` among each rendered
+    yaw's views (all views when ``yaws`` is None), ties to the lower index; ascending."""
+    groups = (
+        [np.arange(len(proxy))]
+        if yaws is None
+        else [np.flatnonzero(yaws == y) for y in np.unique(yaws)]
+    )
+    out: list[int] = []
+    for idx in groups:
+        out.extend(int(k) for k in idx[np.argsort(-proxy[idx], kind="stable")[:top]])
+    return sorted(out)
+
+
+def _score_views(
+    data: dict[str, Any],
+    object_id: str,
+    views: Any,
+    cfg: ScoringConfig,
+    seed: int,
+    root: Path | None,
+    params: Params | None,
+    field: str,
+) -> np.ndarray:
+    """(K, repeats) ``cfg.quality``'s scores of ``views`` (indices), 0 for the other views;
+    ``field`` is the parameter that named the quality, for the errors."""
+    quality = get_quality(cfg.quality, params, field)
+    raw = np.zeros((data["cam_pose"].shape[0], cfg.repeats))
+    for k in views:
         view = view_observation(data, object_id, k, root)
-        raw[k] = check_scores(quality(view, view_rng(seed, object_id, k), cfg), view, cfg)
-    return {"raw": raw, "aggregate": raw.mean(axis=1)}
+        raw[k] = check_scores(quality(view, view_rng(seed, object_id, k), cfg), view, cfg, field)
+    return raw
 
 
 def score_all(
@@ -156,6 +211,8 @@ def score_all(
     quality that needs ``params`` called without them) fails before any worker starts.
     """
     get_quality(cfg.quality, params)
+    if cfg.refine is not None:
+        get_quality(cfg.refine, params, "scoring.refine")
     views = open_views(views_dir)
     ids = object_ids(views)
     if not ids:
@@ -173,9 +230,11 @@ def score_all(
                 "seed": seed,
             }
         )
+        if cfg.refine is not None:
+            root.attrs.update({"refine": cfg.refine, "refine_top": cfg.refine_top})
         for object_id, res in zip(ids, results, strict=True):
             g = root.create_group(object_id)
-            for name in SCORE_ARRAYS:
+            for name in (n for n in (*SCORE_ARRAYS, PROXY) if n in res):
                 arr = res[name]
                 g.create_array(name, shape=arr.shape, dtype="f8", chunks=arr.shape)[...] = arr
     return ids

@@ -197,3 +197,60 @@ def test_missing_views_store(workspace):
     (tmp / "empty").mkdir()
     r = run("score", "--views", tmp / "empty", "--scores", tmp / "s", "--params", params)
     assert r.exit_code == 2 and "mvp render" in r.output
+
+
+def test_refine_rescores_the_proxys_best_views(workspace):
+    """`scoring.refine`: the first quality scores every view, the second each object's
+    refine_top best of them, from the generators a whole run of the second gives them."""
+    tmp, views, params = workspace
+    raw = yaml.safe_load(params.read_text())
+    stores = {}
+    for name, scoring in (
+        ("proxy", {}),
+        ("full", {"quality": "tsdf"}),
+        ("refined", {"refine": "tsdf", "refine_top": 3}),
+    ):
+        raw["scoring"] = {"repeats": 2, "n_candidates": 64, **scoring}
+        p = tmp / f"{name}.yaml"
+        p.write_text(yaml.safe_dump(raw))
+        r = run("score", "--views", views, "--scores", tmp / name, "--params", p)
+        assert r.exit_code == 0, r.output
+        stores[name] = zarr.open_group(str(tmp / name), mode="r")
+    ref = stores["refined"]
+    assert ref.attrs["quality"] == "grasp" and ref.attrs["refine"] == "tsdf"
+    assert ref.attrs["refine_top"] == 3 and "refine" not in stores["proxy"].attrs
+    proxy = stores["proxy"]["boxa/aggregate"][:]
+    np.testing.assert_array_equal(ref["boxa/proxy"][:], proxy)
+    top = np.argsort(-proxy, kind="stable")[:3]
+    assert len(set(proxy.round(12))) > 3  # the proxy ranks the views: the top 3 are not a tie
+    rest = np.setdiff1d(np.arange(K), top)
+    full = stores["full"]["boxa/raw"][:]
+    np.testing.assert_array_equal(ref["boxa/raw"][:][top], full[top])
+    np.testing.assert_array_equal(ref["boxa/raw"][:][rest], 0.0)
+    assert full[rest].max() > 0  # so the zeros are the refine's, not the quality's
+    np.testing.assert_allclose(ref["boxa/aggregate"][:], ref["boxa/raw"][:].mean(axis=1))
+    np.testing.assert_array_equal(ref["hidden/aggregate"][:], 0.0)
+
+
+def test_refine_by_yaw_takes_the_best_of_each_yaw():
+    from pipeline.scoring import refine_views
+
+    proxy = np.array([0.1, 0.9, 0.5, 0.5, 0.8, 0.2, 0.7])
+    assert refine_views(proxy, None, 3) == [1, 4, 6]
+    assert refine_views(proxy, None, 100) == list(range(7))
+    yaws = np.array([0.0, 0.0, 0.0, 90.0, 90.0, 90.0, 90.0])
+    assert refine_views(proxy, yaws, 1) == [1, 4]
+    assert refine_views(proxy, yaws, 2) == [1, 2, 4, 6]
+    # a tie goes to the lower index
+    assert refine_views(np.array([0.5, 0.7, 0.7]), None, 1) == [1]
+
+
+def test_unknown_refine_quality_names_the_parameter(workspace):
+    tmp, views, params = workspace
+    raw = yaml.safe_load(params.read_text())
+    raw["scoring"]["refine"] = "physiks"
+    params.write_text(yaml.safe_dump(raw))
+    r = run("score", "--views", views, "--scores", tmp / "s", "--params", params)
+    assert r.exit_code == 2
+    assert "scoring.refine='physiks' is not registered" in r.output and "physics" in r.output
+    assert not (tmp / "s").exists()

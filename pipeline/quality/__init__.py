@@ -177,11 +177,14 @@ QUALITY: dict[str, Callable[[Params | None], QualityFn]] = {
 NEEDS_PARAMS = frozenset({"physics", "physics_tsdf"})
 
 
-def get_quality(name: str, params: Params | None = None) -> QualityFn:
+def get_quality(
+    name: str, params: Params | None = None, field: str = "scoring.quality"
+) -> QualityFn:
     """Resolve ``scoring.quality``: a name in :data:`QUALITY` or ``package.module:function``.
 
     ``params`` are the run's: the qualities of :data:`NEEDS_PARAMS` are bound to them, and
-    raise :class:`MvpError` without them."""
+    raise :class:`MvpError` without them.  ``field`` names the parameter in the errors
+    (``scoring.refine`` for the refining quality)."""
     if name in QUALITY:
         return QUALITY[name](params)
     if ":" in name:
@@ -190,17 +193,15 @@ def get_quality(name: str, params: Params | None = None) -> QualityFn:
             module = importlib.import_module(module_name)
         except ImportError as err:
             raise MvpError(
-                f"scoring.quality={name!r}: cannot import module {module_name!r} ({err}); "
+                f"{field}={name!r}: cannot import module {module_name!r} ({err}); "
                 "make it importable (installed or on PYTHONPATH)"
             ) from None
         fn = getattr(module, attr, None)
         if not callable(fn):
-            raise MvpError(
-                f"scoring.quality={name!r}: module {module_name!r} has no function {attr!r}"
-            )
+            raise MvpError(f"{field}={name!r}: module {module_name!r} has no function {attr!r}")
         return fn
     raise MvpError(
-        f"scoring.quality={name!r} is not registered; use one of {sorted(QUALITY)} or a "
+        f"{field}={name!r} is not registered; use one of {sorted(QUALITY)} or a "
         "dotted path 'package.module:function'"
     )
 
@@ -215,9 +216,11 @@ def mean_quality(
     return float(np.mean(check_scores(fn(view, rng, cfg), view, cfg)))
 
 
-def check_scores(scores: Any, view: StoredView, cfg: ScoringConfig) -> np.ndarray:
+def check_scores(
+    scores: Any, view: StoredView, cfg: ScoringConfig, field: str = "scoring.quality"
+) -> np.ndarray:
     """Validate a quality function's output: (repeats,) finite floats in [0, 1]."""
-    where = f"scoring.quality={cfg.quality!r} on object {view.object_id!r} view {view.view}"
+    where = f"{field}={cfg.quality!r} on object {view.object_id!r} view {view.view}"
     arr = np.asarray(scores, dtype=np.float64)
     if arr.shape != (cfg.repeats,):
         raise MvpError(f"{where}: returned shape {arr.shape}, expected ({cfg.repeats},)")

@@ -4,7 +4,8 @@ A physics score is the share of a few grasps that lift the object, so several vi
 object often share its best score; ``mvp optimum`` with ``optimum.top_m <= 4`` takes the first
 of them by view index.  This script takes, among the tied best views, the one nearest the
 frontal-high view (``--azimuth``, ``--elevation``, in the world at the object's canonical pose)
-and writes a copy of ``optima.json`` with that view as each object's label.  Objects whose
+and writes a copy of ``optima.json`` with that view as each object's label.  ``--tolerance T``
+counts as tied every ranked view scoring at least the best score − T (one grasp in ten: 0.1).  Objects whose
 label is a DBSCAN cluster (``cluster_size`` > 1) are copied unchanged.
 
     python scripts/generic_tie_break.py --scores S/scores --optima S/optima.json --out OUT.json
@@ -38,6 +39,7 @@ def tie_break(
     poses: dict[str, np.ndarray],
     az0: float,
     el0: float,
+    tolerance: float = 0.0,
 ) -> tuple[dict, int]:
     """(new optima, objects whose label changed)."""
     from pipeline.geometry import quat_to_matrix
@@ -52,7 +54,7 @@ def tie_break(
         agg = scores[oid]
         views = np.asarray(rec["ranked"]["views"], dtype=np.int64)
         pos = np.asarray(rec["ranked"]["positions"], dtype=np.float64)
-        tied = agg[views] == agg.max()
+        tied = agg[views] >= agg.max() - tolerance - 1e-9  # scores are means of 1/top_n steps
         if tied.sum() < 2:
             continue
         R = quat_to_matrix(poses[oid][3:])
@@ -74,6 +76,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--azimuth", type=float, default=0.0, help="generic view's azimuth, deg")
     ap.add_argument("--elevation", type=float, default=45.0, help="generic view's elevation, deg")
+    ap.add_argument(
+        "--tolerance", type=float, default=0.0, help="views within this of the best score tie"
+    )
     a = ap.parse_args()
     try:
         from pipeline.scoring import read_scores
@@ -83,12 +88,15 @@ def main() -> None:
         ids = sorted(optima)
         poses = canonical_poses(a.views, ids)
         scores = {oid: read_scores(a.scores, oid)["aggregate"] for oid in ids}
-        out, changed = tie_break(optima, scores, poses, a.azimuth, a.elevation)
+        if a.tolerance < 0:
+            raise MvpError(f"--tolerance {a.tolerance}: give a score difference >= 0")
+        out, changed = tie_break(optima, scores, poses, a.azimuth, a.elevation, a.tolerance)
     except (MvpError, OSError, json.JSONDecodeError) as err:
         sys.exit(f"error: {err}")
     a.out.write_text(json.dumps(out, indent=2, sort_keys=True) + "\n")
     print(
-        f"{changed} of {len(out)} labels moved to the tied view nearest ({a.azimuth:g}°, "
+        f"{changed} of {len(out)} labels moved to the view within {a.tolerance:g} of the best "
+        f"score nearest ({a.azimuth:g}°, "
         f"{a.elevation:g}°) -> {a.out}"
     )
 

@@ -43,3 +43,9 @@ def test_ties_go_to_the_view_nearest_frontal_high():
     np.testing.assert_allclose(out["a"]["position"], _pos(5, 40))
     assert out["b"] == cluster and out["c"] == untied and out["d"] == {"position": None}
     assert optima["a"]["best_view"] == 7  # the input is not modified
+    # within one grasp in ten of the best, the frontal-high view itself counts as tied
+    out, changed = gt.tie_break(optima, scores, poses, 0.0, 45.0, tolerance=0.1)
+    assert changed == 1 and out["a"]["best_view"] == 4
+    np.testing.assert_allclose(out["a"]["position"], _pos(0, 45))
+    # "c": its other views score 0.5 and are not in reach of 0.1
+    assert out["c"] == untied

@@ -49,6 +49,8 @@ scoring:
   surface_points: 2000
   visible_tol_m: 0.004
   com_sigma_m: 0.03       # antipodal: score x exp(-(d/sigma)^2), d = closing line to the estimated centre of mass
+  refine: null            # a second quality (physics) on each object's refine_top best views by `quality`, the others 0 (docs/physics_labels.md)
+  refine_top: 32
 optimum:
   top_m: 4                # <= 4: each object's best single view (docs/results.md "Best-view labels", session 14); paper 800 of 1500; 16 = the previous default
   eps_scale: 1.5          # DBSCAN eps = eps_scale x median 4-NN distance of the top-M views

@@ -27,7 +27,10 @@ def score(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
 ) -> None:
-    """Score each view: scoring.repeats detections, top-k mean (paper §III-A-1)."""
+    """Score each view: scoring.repeats detections, top-k mean (paper §III-A-1).
+
+    With scoring.refine (e.g. physics), that quality then rescores each object's
+    scoring.refine_top best views, and the other views score 0."""
     from pipeline.config import load_params
     from pipeline.scoring import score_all
 
@@ -39,9 +42,10 @@ def score(
 
         root = catalog_root(p.objects)
     ids = score_all(views, scores, p.scoring, compute, p.seed, root, params=p)
-    typer.echo(
-        f"score: {len(ids)} objects ({p.scoring.quality}, {p.scoring.repeats} repeats) -> {scores}"
-    )
+    q = p.scoring.quality
+    if p.scoring.refine is not None:
+        q += f", its best {p.scoring.refine_top} per object by {p.scoring.refine}"
+    typer.echo(f"score: {len(ids)} objects ({q}, {p.scoring.repeats} repeats) -> {scores}")
 
 
 COMMAND = score

@@ -181,14 +181,20 @@ def test_failed_figure_leaves_no_optima(workspace, monkeypatch):
     assert not optima.exists() and not plots.exists()
 
 
-def test_unknown_quality_is_a_clear_error(workspace):
+@pytest.mark.parametrize(
+    ("field", "name"), [("quality", "graps"), ("refine", "physiks")], ids=["quality", "refine"]
+)
+def test_unknown_quality_is_a_clear_error(workspace, field, name):
+    """A misspelt scoring.quality or scoring.refine: the error names the parameter and the
+    registered names, and nothing is written."""
     tmp, views, params = workspace
     raw = yaml.safe_load(params.read_text())
-    raw["scoring"]["quality"] = "graps"
+    raw["scoring"][field] = name
     params.write_text(yaml.safe_dump(raw))
     r = run("score", "--views", views, "--scores", tmp / "s", "--params", params)
     assert r.exit_code == 2
-    assert "graps" in r.output and "grasp" in r.output and "visible_surface" in r.output
+    assert f"scoring.{field}={name!r} is not registered" in r.output
+    assert "grasp" in r.output and "visible_surface" in r.output and "physics" in r.output
     assert not (tmp / "s").exists()
 
 
@@ -243,14 +249,3 @@ def test_refine_by_yaw_takes_the_best_of_each_yaw():
     assert refine_views(proxy, yaws, 2) == [1, 2, 4, 6]
     # a tie goes to the lower index
     assert refine_views(np.array([0.5, 0.7, 0.7]), None, 1) == [1]
-
-
-def test_unknown_refine_quality_names_the_parameter(workspace):
-    tmp, views, params = workspace
-    raw = yaml.safe_load(params.read_text())
-    raw["scoring"]["refine"] = "physiks"
-    params.write_text(yaml.safe_dump(raw))
-    r = run("score", "--views", views, "--scores", tmp / "s", "--params", params)
-    assert r.exit_code == 2
-    assert "scoring.refine='physiks' is not registered" in r.output and "physics" in r.output
-    assert not (tmp / "s").exists()

@@ -29,9 +29,9 @@ from pipeline.errors import MvpError  # noqa: E402
 
 def smooth(positions: np.ndarray, scores: np.ndarray, factor: float) -> tuple[np.ndarray, float]:
     """(smoothed (K,) scores, sigma in metres) of one object's (K, 3) view positions."""
-    d = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
     if len(scores) < 2:
         return scores.astype(np.float64), 0.0
+    d = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
     sigma = factor * float(np.median(np.sort(d, axis=1)[:, 1]))
     if sigma <= 0:
         raise MvpError("views share one camera position: no neighbour distance to smooth over")

@@ -45,7 +45,8 @@ def results(
     methods: Annotated[
         str | None,
         typer.Option(
-            help="comma-separated relooks to run, 'initial' first (default: all), e.g. "
+            help="comma-separated relooks to run, 'initial' first (default: all but the "
+            "probes label_jitter10, label_jitter20, label_mean_half), e.g. "
             "initial,label,label_yaw to compare label designs on the same trials"
         ),
     ] = None,

@@ -26,7 +26,7 @@ WIN, LOSE = 0.071, 0.02  # scripted widths: the fake executor succeeds iff width
 
 
 # every relook a checkpoint without the critic head runs (the critic relook is absent there)
-PLAIN = tuple(m for m in ev.METHODS if m != "critic")
+PLAIN = tuple(m for m in ev.RESULTS_METHODS if m != "critic")  # what runs when none are named
 
 
 def make_checkpoint(path, params):

@@ -328,6 +328,36 @@ def test_label_and_world_mean_on_a_toy_world(setup):  # noqa: F811
     assert ev.RELOOKS["world_mean"](_ctx(p, est)).pose is None
 
 
+def test_label_probes_move_the_label_by_their_radius_or_halfway_to_the_mean(setup):  # noqa: F811
+    p, _ = setup()
+    lay = Layout.from_config(p.scene)
+    truth = np.array([0.0, lay.setback, lay.table_z + 0.03])
+    est = truth + [0.004, 0.003, -0.002]
+    label = truth + [0.02, -0.45, 0.2]
+    assert ev.PROBES == {"label_jitter10", "label_jitter20", "label_mean_half"}
+    assert not ev.PROBES & set(ev.RESULTS_METHODS)  # `mvp results` runs them only when named
+    assert ev.RESULTS_METHODS == tuple(m for m in ev.METHODS if m not in ev.PROBES)
+    for name, r in (("label_jitter10", 0.10), ("label_jitter20", 0.20)):
+        moved = []
+        for seed in range(12):
+            ctx = _ctx(p, est, label_pos=label)
+            ctx.stream = lambda *n, _s=seed: np.random.default_rng([_s, len(n)])
+            d = ev.RELOOKS[name](ctx)
+            assert _looks_at(d.pose, est) and admissible(d.pose[:3][None], est, p.views, lay)[0]
+            if not d.clamped:
+                assert np.linalg.norm(d.pose[:3] - label) == pytest.approx(r)
+                moved.append(d.pose[:3] - label)
+        assert len(moved) >= 3  # most stay admissible, in directions that differ
+        assert np.linalg.matrix_rank(np.array(moved) / r, tol=1e-3) == 3
+        assert ev.RELOOKS[name](_ctx(p, est)).pose is None  # no optimum: absent
+    off = np.array([0.06, -0.4, 0.16])
+    d = ev.RELOOKS["label_mean_half"](_ctx(p, est, label_pos=label, offset=off))
+    np.testing.assert_allclose(d.pose[:3], (label + est + off) / 2)
+    assert not d.clamped and _looks_at(d.pose, est)
+    assert ev.RELOOKS["label_mean_half"](_ctx(p, est, label_pos=label)).pose is None
+    assert ev.RELOOKS["label_mean_half"](_ctx(p, est, offset=off)).pose is None
+
+
 def test_label_world_relook_and_a_decision_time_without_the_model_loading(setup):  # noqa: F811
     p, _ = setup()
     lay = Layout.from_config(p.scene)
@@ -432,8 +462,9 @@ def test_results_command_on_the_tiny_profile(tmp_path, params_file):
     assert m["timing"]["results_mode"] is True and m["timing"].get("mean_quality_views", 0) >= 0
     for det in ("antipodal", "tsdf"):
         for g in ("similar", "novel"):
-            # every method but the critic relook, absent for a checkpoint without the head
-            assert set(m[det][g]) == set(ev.METHODS) - {"critic"}
+            # every method but the critic relook, absent for a checkpoint without the head, and
+            # the probes, which run only when named
+            assert set(m[det][g]) == set(ev.METHODS) - {"critic"} - ev.PROBES
             ci = m["ci"][det][g]
             for k in ("optimized", "optimized-random", "optimized-heuristic", "optimized-label"):
                 assert ci[k]["sr5"]["low"] <= ci[k]["sr5"]["diff"] <= ci[k]["sr5"]["high"]

@@ -329,15 +329,20 @@ class Decision:
 
 RelookFn = Callable[[RelookContext], Decision]
 RELOOKS: dict[str, RelookFn] = {}
+PROBES: set[str] = set()  # run only when named (`mvp results --methods`), never by default
 
 
-def register_relook(name: str) -> Callable[[RelookFn], RelookFn]:
-    """Register a relook method under ``name`` (the order of registration is the report's)."""
+def register_relook(name: str, probe: bool = False) -> Callable[[RelookFn], RelookFn]:
+    """Register a relook method under ``name`` (the order of registration is the report's).
+    A ``probe`` measures the world around a reference (docs/label_neighbourhood.md): `mvp
+    results` runs it only when ``--methods`` names it."""
 
     def register(fn: RelookFn) -> RelookFn:
         if name in RELOOKS:
             raise MvpError(f"relook method {name!r} is registered twice")
         RELOOKS[name] = fn
+        if probe:
+            PROBES.add(name)
         return fn
 
     return register
@@ -487,4 +492,40 @@ def _critic(ctx: RelookContext) -> Decision:
     return Decision(aimed_pose(pos[int(np.argmax(s))], ctx.centre))
 
 
+# ---- probes: the world around the label (docs/label_neighbourhood.md) ---------------------------
+LABEL_JITTER_M = {"label_jitter10": 0.10, "label_jitter20": 0.20}
+
+
+def _label_jitter(name: str, radius_m: float) -> RelookFn:
+    def relook(ctx: RelookContext) -> Decision:
+        if ctx.label_pos is None:
+            return Decision(None)
+        d = ctx.stream(name, "direction").normal(size=3)
+        return _clamped_aimed(ctx, ctx.label_pos + radius_m * d / np.linalg.norm(d), name)
+
+    relook.__doc__ = (
+        f"``label`` moved {100 * radius_m:.0f} cm in a uniformly random 3-D direction (the trial's "
+        "own stream), then clamped and aimed the same way: what a network that misses its label "
+        "by that much, in no preferred direction, would see.  Absent where ``label`` is."
+    )
+    return relook
+
+
+for _name, _radius in LABEL_JITTER_M.items():
+    register_relook(_name, probe=True)(_label_jitter(_name, _radius))
+
+
+@register_relook("label_mean_half", probe=True)
+def _label_mean_half(ctx: RelookContext) -> Decision:
+    """Halfway from ``label`` to ``world_mean``'s position (the training set's mean optimum
+    offset from the estimated centre), clamped and aimed the same way: what a network that
+    regresses half-way to the mean label would see.  Absent where either is."""
+    if ctx.label_pos is None or ctx.world_offset is None:
+        return Decision(None)
+    target = 0.5 * (ctx.label_pos + ctx.centre + ctx.world_offset)
+    return _clamped_aimed(ctx, target, "label_mean_half")
+
+
 METHODS = tuple(RELOOKS)
+# what `mvp results` runs when --methods is not given: every relook but the probes
+RESULTS_METHODS = tuple(m for m in METHODS if m not in PROBES)

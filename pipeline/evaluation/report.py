@@ -37,6 +37,9 @@ LABELS = {
     "the optimum)",
     "world_mean": "World mean (training set's mean optimum offset)",
     "critic": "Critic (MVPNet's best-scored of evaluate.critic_views candidates)",
+    "label_jitter10": "Label view moved 10 cm in a random direction (probe)",
+    "label_jitter20": "Label view moved 20 cm in a random direction (probe)",
+    "label_mean_half": "Halfway from the label view to the world mean (probe)",
 }
 FIGURE_METHODS = ("initial", "optimized", "label", "heuristic")
 WIDE_CI_PTS = 4.5  # half-width above which the report says the intervals are too wide to decide

@@ -21,7 +21,7 @@ from pipeline.errors import MvpError
 from pipeline.evaluation import declutter as D
 from pipeline.evaluation import trial as T
 from pipeline.evaluation.aggregate import aggregate, finite
-from pipeline.evaluation.relook import METHODS
+from pipeline.evaluation.relook import METHODS, RESULTS_METHODS
 from pipeline.evaluation.world import GROUPS, Job, _catalog, resolve_detectors
 
 
@@ -98,7 +98,9 @@ def prepare_job(
     groups = {g: v for g, v in groups.items() if v}
     if not groups:
         raise MvpError("objects: the catalog is empty; check objects.mesh_dir")
-    n_views = len(METHODS if methods is None else methods) * params.evaluate.trials * len(groups)
+    n_views = (
+        len(RESULTS_METHODS if methods is None else methods) * params.evaluate.trials * len(groups)
+    )
     extra = max(
         0,
         math.ceil(
@@ -194,7 +196,7 @@ def evaluate(
             "extra_views_per_trial": job.extra_views,
             "results_mode": results_mode,
             "first_trial": first_trial,
-            "methods": list(job.methods if job.methods is not None else METHODS),
+            "methods": list(job.methods if job.methods is not None else RESULTS_METHODS),
         }
     )
     return finite(metrics), results

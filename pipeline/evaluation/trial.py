@@ -149,7 +149,7 @@ def run_trial(
     detectors = dict(detectors) if detectors is not None else resolve_detectors(ev.detectors)
     executor = executor or default_executor()
     quality_fn = quality_fn or get_quality(params.scoring.quality, params)
-    methods = tuple(methods or job.methods or R.METHODS)
+    methods = tuple(methods or job.methods or R.RESULTS_METHODS)
     t_trial = time.perf_counter()
     j, placements, rng = draw_scene(job, group, trial)
     obj, scale = placements[0].obj, placements[0].scale

@@ -9,8 +9,10 @@ bootstrap interval, and the bin's part of the group's whole difference (its sum 
 group's trials). The last column takes each trial's difference less its object's mean one: a
 bin that still differs there differs within objects, not only in which objects fall in it.
 Then the same split by A's clamp (MVPNet's prediction moved into the admissible region or
-not), and each method's aim error: the angle between its optical axis and the ray to the
-object's origin::
+not); by direction: A's view more than 5° below B's, within 5°, more than 5° above, and more
+than 10° nearer frontal in azimuth, within 10°, more than 10° further (world frame, about the
+object's true centre); and each method's aim error: the angle between its optical axis and the
+ray to the object's origin::
 
     python scripts/view_gaps.py metrics/results.json [--a optimized] [--b label] \\
         [--b-run OTHER.json] [--also NAME=RUN.json ...] [--detector antipodal] \\
@@ -41,6 +43,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.errors import MvpError  # noqa: E402
 from pipeline.evaluation.world import GROUPS  # noqa: E402
 
+ELEV_DEG = 5.0  # the direction split's elevation band: A within ±5° of B's elevation
+FRONTAL_DEG = 10.0  # and its azimuth band: |azimuth| from frontal within ±10° of B's
+
 
 def aim_error_deg(pose: np.ndarray, target: np.ndarray) -> np.ndarray:
     """(N,) angle (deg) between each camera's optical axis (+z of its rotation) and the ray from
@@ -53,10 +58,13 @@ def aim_error_deg(pose: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.sum(axis * ray, axis=1), -1.0, 1.0)))
 
 
-def _interval(d: np.ndarray, rng: np.random.Generator, n_boot: int) -> tuple[float, float, float]:
-    """Mean of the per-trial differences and its 95 % percentile bootstrap bounds."""
+def _interval(
+    d: np.ndarray, rng: np.random.Generator, n_boot: int
+) -> tuple[float | None, float | None, float | None]:
+    """Mean of the per-trial differences and its 95 % percentile bootstrap bounds (None for an
+    empty bin: JSON has no NaN)."""
     if len(d) == 0:
-        return float("nan"), float("nan"), float("nan")
+        return None, None, None
     idx = rng.integers(0, len(d), size=(n_boot, len(d)))
     means = d[idx].mean(axis=1)
     return float(d.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
@@ -119,11 +127,19 @@ def trial_table(
     within = diff.copy()  # each trial's difference less its object's mean difference
     for o in np.unique(objects):
         within[objects == o] -= diff[objects == o].mean()
+    from pipeline.views import offset_to_spherical
+
+    az_a, el_a, _ = offset_to_spherical(pa[:, :3] - obj[:, :3])
+    az_b, el_b, _ = offset_to_spherical(pb[:, :3] - obj[:, :3])
     return {
         "trial": [va["trial"][i] for i, _ in keep],
         "diff": diff,
         "within": within,
         "gap_m": np.linalg.norm(pa[:, :3] - pb[:, :3], axis=1),
+        # A's elevation above B's, and A's |azimuth| from frontal less B's (deg, world frame,
+        # about the object's true centre): negative = A more frontal
+        "d_elev_deg": np.degrees(el_a - el_b),
+        "d_frontal_deg": np.degrees(np.abs(az_a) - np.abs(az_b)),
         "clamped": np.array([c not in (None, "no_prediction") for c in clamp], dtype=bool),
         "aim_a": aim_error_deg(pa, obj[:, :3]),
         "aim_b": aim_error_deg(pb, obj[:, :3]),
@@ -187,10 +203,28 @@ def gaps(
             _row(t, t["clamped"], f"{a} clamped", rng, n_boot),
             _row(t, ~t["clamped"], f"{a} admissible", rng, n_boot),
         ]
+        de, df = t["d_elev_deg"], t["d_frontal_deg"]
+        by_direction = [
+            _row(t, de < -ELEV_DEG, f"{a} > {ELEV_DEG:g}° lower", rng, n_boot),
+            _row(t, np.abs(de) <= ELEV_DEG, f"elevation within ±{ELEV_DEG:g}°", rng, n_boot),
+            _row(t, de > ELEV_DEG, f"{a} > {ELEV_DEG:g}° higher", rng, n_boot),
+            _row(t, df < -FRONTAL_DEG, f"{a} > {FRONTAL_DEG:g}° more frontal", rng, n_boot),
+            _row(
+                t,
+                np.abs(df) <= FRONTAL_DEG,
+                f"azimuth from frontal within ±{FRONTAL_DEG:g}°",
+                rng,
+                n_boot,
+            ),
+            _row(t, df > FRONTAL_DEG, f"{a} > {FRONTAL_DEG:g}° less frontal", rng, n_boot),
+        ]
         out[group] = {
             "all": whole,
             "by_gap": by_gap,
             "by_clamp": by_clamp,
+            "by_direction": by_direction,
+            "mean_d_elev_deg": float(de.mean()),
+            "mean_d_frontal_deg": float(df.mean()),
             "aim_deg": {
                 a: {
                     "median": float(np.median(t["aim_a"])),
@@ -218,7 +252,7 @@ def markdown(res: dict, a: str, b: str, det: str) -> str:
     ]
     lines += ["|---|---|---|---|---|---|---|"]
     for group, g in res.items():
-        for r in [g["all"], *g["by_gap"], *g["by_clamp"]]:
+        for r in [g["all"], *g["by_gap"], *g["by_clamp"], *g["by_direction"]]:
             gap = "—" if r["median_gap_m"] is None else f"{100 * r['median_gap_m']:.1f} cm"
             ci, w = (
                 "—" if not r["trials"] else f"{x['diff']:+.1f} [{x['low']:+.1f}, {x['high']:+.1f}]"
@@ -229,9 +263,17 @@ def markdown(res: dict, a: str, b: str, det: str) -> str:
             )
     lines += [
         "",
-        "Aim error (deg, the optical axis against the ray to the object's origin), median / 90th percentile:",
+        "Direction (deg, world frame, about the object's true centre; the last six rows split by "
+        f"it, at ±{ELEV_DEG:g}° of elevation and ±{FRONTAL_DEG:g}° of azimuth from frontal). Aim "
+        "error: the optical axis against the ray to the object's origin.",
         "",
     ]
+    for group, g in res.items():
+        lines.append(
+            f"- {group}: {a} lies {g['mean_d_elev_deg']:+.1f}° above {b} and "
+            f"{-g['mean_d_frontal_deg']:+.1f}° nearer frontal in azimuth, on average"
+        )
+    lines += ["", "Aim error, median / 90th percentile:", ""]
     for group, g in res.items():
         cells = ", ".join(
             f"{m} {v['median']:.1f} / {v['p90']:.1f}" for m, v in g["aim_deg"].items()
@@ -256,10 +298,12 @@ def figure(series: dict[str, dict], a: str, b: str, path: Path) -> None:
             rows = res[group]["by_gap"]
             x = np.arange(len(rows)) + (k - (len(series) - 1) / 2) * width
             keep = np.array([r["trials"] > 0 for r in rows])
-            d = np.array([r["diff"] for r in rows])
-            err = np.array(
-                [[r["diff"] - r["low"] for r in rows], [r["high"] - r["diff"] for r in rows]]
+            nan = float("nan")  # an empty bin's None
+            d = np.array([nan if r["diff"] is None else r["diff"] for r in rows])
+            lo, hi = (
+                np.array([nan if r[k] is None else r[k] for r in rows]) for k in ("low", "high")
             )
+            err = np.array([d - lo, hi - d])
             ax.errorbar(
                 x[keep],
                 d[keep],

@@ -71,6 +71,14 @@ def test_the_difference_is_placed_in_the_far_trials(setup):  # noqa: F811
     # against the same objects' near trials
     assert g["all"]["within"]["diff"] == pytest.approx(0.0, abs=1e-9)
     assert far["within"]["diff"] < -20.0 and near["within"]["diff"] > 0.0
+    # the far views lie 37° further round from frontal than the label and 4.8° lower: the
+    # direction split puts the loss in the azimuth band, none of it in elevation
+    lower, level, higher, frontal, same_az, further = g["by_direction"]
+    assert (lower["trials"], level["trials"], higher["trials"]) == (0, 200, 0)
+    assert (frontal["trials"], same_az["trials"], further["trials"]) == (0, 150, 50)
+    assert further["diff"] == pytest.approx(-40.0) and same_az["diff"] == 0.0
+    assert g["mean_d_frontal_deg"] == pytest.approx(0.25 * 36.87 + 0.75 * 2.86, abs=0.01)
+    assert -1.3 < g["mean_d_elev_deg"] < -1.1
     # the label is aimed at the object's origin; MVPNet 5 cm beside it
     assert g["aim_deg"]["label"]["median"] == pytest.approx(0.0, abs=0.01)
     assert 5.0 < g["aim_deg"]["optimized"]["median"] < 15.0

@@ -1,0 +1,82 @@
+"""Add luck the observation does not show to a scores store (docs/label_neighbourhood.md).
+
+The network on `grasp` labels misses them at no more cost than the label's neighbourhood
+allows, and less than a random miss of its size; the networks on physics labels miss at the
+cost of a random miss. One explanation: a `grasp` score is a function of the cloud the network
+sees, a physics score also carries the luck of ten grasps. Within an object the physics
+scores' two repeats correlate at r = 0.33 (median over the default's 83 objects), so their
+mean holds about half signal, half noise; the `grasp` scores' repeats correlate at 0.81.
+
+This script writes a copy of a scores store whose ``aggregate`` has Gaussian noise added,
+with standard deviation ``--noise`` times the object's standard deviation of ``aggregate``
+over its views (within each yaw, for views rendered at several ``render.yaws_deg``), drawn from
+a generator keyed by (``--seed``, object id).  ``raw`` is copied unchanged.  Feed the copy to
+``mvp optimum --scores``.  ``--noise 0.88`` brings the `grasp` scores' within-object
+reliability (0.89 of their variance is signal, from the repeats' correlation) down to the
+physics scores' (0.50)::
+
+    python scripts/noisy_scores.py --scores data/scores --out S/scores --noise 0.88
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.errors import MvpError  # noqa: E402
+
+
+def add_noise(scores: np.ndarray, noise: float, rng: np.random.Generator) -> np.ndarray:
+    """(K,) ``scores`` plus N(0, (noise * their standard deviation)^2) per view."""
+    scores = np.asarray(scores, dtype=np.float64)
+    return scores + rng.normal(0.0, noise * float(scores.std()), size=scores.shape)
+
+
+def main() -> None:
+    import zarr
+
+    from pipeline.dataset.schema import VIEW_YAW
+    from pipeline.io import atomic_dir
+    from pipeline.rng import item_rng
+    from pipeline.scoring import SCORE_ARRAYS, load_object, object_ids, open_views, read_scores
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--views", type=Path, default=Path("data/views"))
+    ap.add_argument("--scores", type=Path, required=True)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--noise", type=float, required=True, help="noise SD / the scores' SD")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+    try:
+        if not a.noise >= 0:
+            raise MvpError(f"--noise {a.noise}: give a noise scale >= 0")
+        views = open_views(a.views)
+        ids = object_ids(views)
+        src = zarr.open_group(str(a.scores), mode="r")
+        with atomic_dir(a.out) as tmp:
+            root = zarr.open_group(str(tmp), mode="w")
+            root.attrs.update({**dict(src.attrs), "noise": a.noise, "noise_seed": a.seed})
+            for oid in ids:
+                data = load_object(views[oid], f"{a.views}/{oid}")
+                s = read_scores(a.scores, oid)
+                yaws = data.get(VIEW_YAW, np.zeros(len(s["aggregate"])))
+                rng = item_rng(a.seed, "noisy-scores", oid)
+                agg = np.empty_like(s["aggregate"], dtype=np.float64)
+                for y in np.unique(yaws):
+                    idx = np.flatnonzero(yaws == y)
+                    agg[idx] = add_noise(s["aggregate"][idx], a.noise, rng)
+                g = root.create_group(oid)
+                for name, arr in zip(SCORE_ARRAYS, (s["raw"], agg), strict=True):
+                    g.create_array(name, shape=arr.shape, dtype="f8", chunks=arr.shape)[...] = arr
+    except (MvpError, OSError) as err:
+        sys.exit(f"error: {err}")
+    print(f"{len(ids)} objects, noise {a.noise} x each object's score SD -> {a.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -6,6 +6,7 @@ cost of a random miss. One explanation: a `grasp` score is a function of the clo
 sees, a physics score also carries the luck of ten grasps. Within an object the physics
 scores' two repeats correlate at r = 0.33 (median over the default's 83 objects), so their
 mean holds about half signal, half noise; the `grasp` scores' repeats correlate at 0.81.
+The script prints its input's figure.
 
 This script writes a copy of a scores store whose ``aggregate`` has Gaussian noise added,
 with standard deviation ``--noise`` times the object's standard deviation of ``aggregate``
@@ -37,6 +38,15 @@ def add_noise(scores: np.ndarray, noise: float, rng: np.random.Generator) -> np.
     return scores + rng.normal(0.0, noise * float(scores.std()), size=scores.shape)
 
 
+def repeat_correlation(raw: np.ndarray) -> float | None:
+    """Pearson correlation over an object's views between the first two repeats of ``raw``
+    (K, R), or None (one repeat, or a constant one)."""
+    raw = np.asarray(raw, dtype=np.float64)
+    if raw.ndim != 2 or raw.shape[1] < 2 or raw[:, 0].std() == 0 or raw[:, 1].std() == 0:
+        return None
+    return float(np.corrcoef(raw[:, 0], raw[:, 1])[0, 1])
+
+
 def main() -> None:
     import zarr
 
@@ -58,12 +68,14 @@ def main() -> None:
         views = open_views(a.views)
         ids = object_ids(views)
         src = zarr.open_group(str(a.scores), mode="r")
+        rs: list[float | None] = []
         with atomic_dir(a.out) as tmp:
             root = zarr.open_group(str(tmp), mode="w")
             root.attrs.update({**dict(src.attrs), "noise": a.noise, "noise_seed": a.seed})
             for oid in ids:
                 data = load_object(views[oid], f"{a.views}/{oid}")
                 s = read_scores(a.scores, oid)
+                rs.append(repeat_correlation(s["raw"]))
                 yaws = data.get(VIEW_YAW, np.zeros(len(s["aggregate"])))
                 rng = item_rng(a.seed, "noisy-scores", oid)
                 agg = np.empty_like(s["aggregate"], dtype=np.float64)
@@ -76,6 +88,14 @@ def main() -> None:
     except (MvpError, OSError) as err:
         sys.exit(f"error: {err}")
     print(f"{len(ids)} objects, noise {a.noise} x each object's score SD -> {a.out}")
+    r = [x for x in rs if x is not None]
+    if r:  # Spearman-Brown: the mean of two repeats holds 2r / (1 + r) of its variance as signal
+        m = float(np.median(r))
+        rel = 2 * m / (1 + m)
+        print(
+            f"input: repeats correlate at a median r = {m:.2f} within objects ({len(r)} objects), "
+            f"so the aggregate is {rel:.2f} signal; with the noise about {rel / (1 + a.noise**2):.2f}"
+        )
 
 
 if __name__ == "__main__":

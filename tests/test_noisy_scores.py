@@ -26,6 +26,15 @@ def test_noise_scales_with_the_objects_spread_and_is_seeded():
     np.testing.assert_array_equal(flat, np.full(5, 0.3))  # no spread, no noise
 
 
+def test_repeat_correlation():
+    rng = np.random.default_rng(0)
+    true = rng.normal(size=4000)
+    raw = np.c_[true + rng.normal(size=4000), true + rng.normal(size=4000)]
+    assert abs(ns.repeat_correlation(raw) - 0.5) < 0.05  # signal variance 1 of 2
+    assert ns.repeat_correlation(raw[:, :1]) is None
+    assert ns.repeat_correlation(np.c_[np.zeros(5), np.arange(5.0)]) is None
+
+
 def test_a_negative_noise_is_refused_before_anything_is_written(tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, str(SCRIPT), "--scores", str(tmp_path / "s"), "--out", str(out)]

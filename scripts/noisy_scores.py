@@ -48,12 +48,8 @@ def repeat_correlation(raw: np.ndarray) -> float | None:
 
 
 def main() -> None:
-    import zarr
-
-    from pipeline.dataset.schema import VIEW_YAW
-    from pipeline.io import atomic_dir
     from pipeline.rng import item_rng
-    from pipeline.scoring import SCORE_ARRAYS, load_object, object_ids, open_views, read_scores
+    from scripts.score_copy import copy_scores, yaw_groups
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--views", type=Path, default=Path("data/views"))
@@ -62,29 +58,21 @@ def main() -> None:
     ap.add_argument("--noise", type=float, required=True, help="noise SD / the scores' SD")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
+    rs: list[float | None] = []
+
+    def noisy(oid: str, data: dict, s: dict) -> np.ndarray:
+        rs.append(repeat_correlation(s["raw"]))
+        rng = item_rng(a.seed, "noisy-scores", oid)
+        agg = np.empty_like(s["aggregate"], dtype=np.float64)
+        for idx in yaw_groups(data, len(agg)):
+            agg[idx] = add_noise(s["aggregate"][idx], a.noise, rng)
+        return agg
+
     try:
         if not a.noise >= 0:
             raise MvpError(f"--noise {a.noise}: give a noise scale >= 0")
-        views = open_views(a.views)
-        ids = object_ids(views)
-        src = zarr.open_group(str(a.scores), mode="r")
-        rs: list[float | None] = []
-        with atomic_dir(a.out) as tmp:
-            root = zarr.open_group(str(tmp), mode="w")
-            root.attrs.update({**dict(src.attrs), "noise": a.noise, "noise_seed": a.seed})
-            for oid in ids:
-                data = load_object(views[oid], f"{a.views}/{oid}")
-                s = read_scores(a.scores, oid)
-                rs.append(repeat_correlation(s["raw"]))
-                yaws = data.get(VIEW_YAW, np.zeros(len(s["aggregate"])))
-                rng = item_rng(a.seed, "noisy-scores", oid)
-                agg = np.empty_like(s["aggregate"], dtype=np.float64)
-                for y in np.unique(yaws):
-                    idx = np.flatnonzero(yaws == y)
-                    agg[idx] = add_noise(s["aggregate"][idx], a.noise, rng)
-                g = root.create_group(oid)
-                for name, arr in zip(SCORE_ARRAYS, (s["raw"], agg), strict=True):
-                    g.create_array(name, shape=arr.shape, dtype="f8", chunks=arr.shape)[...] = arr
+        attrs = {"noise": a.noise, "noise_seed": a.seed}
+        ids = copy_scores(a.views, a.scores, a.out, attrs, noisy)
     except (MvpError, OSError) as err:
         sys.exit(f"error: {err}")
     print(f"{len(ids)} objects, noise {a.noise} x each object's score SD -> {a.out}")

@@ -40,19 +40,9 @@ def smooth(positions: np.ndarray, scores: np.ndarray, factor: float) -> tuple[np
 
 
 def main() -> None:
-    import zarr
-
-    from pipeline.dataset.schema import VIEW_YAW
-    from pipeline.io import atomic_dir
     from pipeline.optimum import positions_in_object
-    from pipeline.scoring import (
-        SCORE_ARRAYS,
-        load_object,
-        object_ids,
-        open_views,
-        read_scores,
-        view_obj_poses,
-    )
+    from pipeline.scoring import view_obj_poses
+    from scripts.score_copy import copy_scores, yaw_groups
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--views", type=Path, default=Path("data/views"))
@@ -60,30 +50,21 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--factor", type=float, default=1.0, help="sigma / median NN distance")
     a = ap.parse_args()
+    sigmas: list[float] = []
+
+    def smoothed(oid: str, data: dict, s: dict) -> np.ndarray:
+        poses = view_obj_poses(data, oid)
+        agg = np.empty_like(s["aggregate"])
+        for idx in yaw_groups(data, len(poses)):
+            pos = positions_in_object(data["cam_pose"][idx], poses[idx[0]])
+            agg[idx], sigma = smooth(pos, s["aggregate"][idx], a.factor)
+            sigmas.append(sigma)
+        return agg
+
     try:
         if a.factor <= 0:
             raise MvpError(f"--factor {a.factor}: give a bandwidth factor > 0")
-        views = open_views(a.views)
-        ids = object_ids(views)
-        src = zarr.open_group(str(a.scores), mode="r")
-        sigmas = []
-        with atomic_dir(a.out) as tmp:
-            root = zarr.open_group(str(tmp), mode="w")
-            root.attrs.update({**dict(src.attrs), "smoothed_factor": a.factor})
-            for oid in ids:
-                data = load_object(views[oid], f"{a.views}/{oid}")
-                s = read_scores(a.scores, oid)
-                poses = view_obj_poses(data, oid)
-                yaws = data.get(VIEW_YAW, np.zeros(len(poses)))
-                agg = np.empty_like(s["aggregate"])
-                for y in np.unique(yaws):
-                    idx = np.flatnonzero(yaws == y)
-                    pos = positions_in_object(data["cam_pose"][idx], poses[idx[0]])
-                    agg[idx], sigma = smooth(pos, s["aggregate"][idx], a.factor)
-                    sigmas.append(sigma)
-                g = root.create_group(oid)
-                for name, arr in zip(SCORE_ARRAYS, (s["raw"], agg), strict=True):
-                    g.create_array(name, shape=arr.shape, dtype="f8", chunks=arr.shape)[...] = arr
+        ids = copy_scores(a.views, a.scores, a.out, {"smoothed_factor": a.factor}, smoothed)
     except (MvpError, OSError) as err:
         sys.exit(f"error: {err}")
     print(f"{len(ids)} objects smoothed, median sigma {np.median(sigmas) * 100:.1f} cm -> {a.out}")

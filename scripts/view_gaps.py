@@ -301,7 +301,8 @@ def figure(series: dict[str, dict], a: str, b: str, path: Path) -> None:
             nan = float("nan")  # an empty bin's None
             d = np.array([nan if r["diff"] is None else r["diff"] for r in rows])
             lo, hi = (
-                np.array([nan if r[k] is None else r[k] for r in rows]) for k in ("low", "high")
+                np.array([nan if r[bound] is None else r[bound] for r in rows])
+                for bound in ("low", "high")
             )
             err = np.array([d - lo, hi - d])
             ax.errorbar(

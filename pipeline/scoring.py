@@ -25,6 +25,7 @@ not score.  A refined view draws from its own fresh ``view_rng``, the generator 
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -178,7 +179,7 @@ def refine_views(proxy: np.ndarray, yaws: np.ndarray | None, top: int) -> list[i
 def _score_views(
     data: dict[str, Any],
     object_id: str,
-    views: Any,
+    views: Iterable[int],
     cfg: ScoringConfig,
     seed: int,
     root: Path | None,

@@ -1,0 +1,123 @@
+"""Two designs, several training seeds each, on the same trials: B's seed mean − A's seed mean.
+
+``compare_runs.py`` pairs two networks on the same trials; its interval covers the trials, not
+the training. Retraining the default network with another ``train.seed`` moves its SR-5 by 2-4
+points on the same 1000 trials per group (docs/label_neighbourhood.md, "The default network
+reseeded"), as much as the differences between designs. This script takes each design's runs
+(one ``mvp results`` metrics file per training seed, all on the same trials) and prints, per
+detector and group, each run's SR-5, and the difference of the seed means with a two-level
+bootstrap interval: trials and, per design, seeds (:func:`seed_mean_diff`)::
+
+    python scripts/seed_compare.py --a A_SEED0.json A_SEED1.json ... --b B_SEED0.json ... \\
+        [--method optimized] [--method-a optimized]
+
+A design given one run has no seed spread in the interval; the script says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.errors import MvpError  # noqa: E402
+from pipeline.metrics import TOP_N, PairedDiff, paired_rows  # noqa: E402
+
+
+def seed_mean_diff(
+    a_runs: Sequence[dict],
+    b_runs: Sequence[dict],
+    det: str,
+    group: str,
+    ma: str,
+    mb: str,
+    top_n: int = TOP_N,
+    boot: int = 4000,
+) -> tuple[PairedDiff, np.ndarray, np.ndarray, int]:
+    """SR-5 of B's method averaged over B's runs (training seeds) − A's over A's, same trials.
+
+    Every run is checked against ``a_runs[0]`` by ``metrics.paired_rows``, which refuses other
+    trials; the trials where every run's method applied are used.  The interval is a two-level
+    bootstrap: each resample draws the trials (the same indices for every run) and,
+    independently per design, its runs with replacement, so the spread between retrained
+    networks is in it, not only the trials'.  With n runs the seed part is (n − 1) / n of the
+    runs' variance, so a few seeds give a slightly narrow interval; a design with one run adds
+    none.  Returns the difference, each run's SR-5 (%) on the shared trials (A's, B's), and the
+    number of trials.
+    """
+    if not a_runs or not b_runs:
+        raise MvpError("each design needs at least one run (one per training seed)")
+    per_run: list[dict[int, int]] = []
+    for runs, m in ((a_runs, ma), (b_runs, mb)):
+        for run in runs:
+            paired_rows(a_runs[0], run, det, group, ["initial"], [m])  # the same trials, or raise
+            t = run["per_trial"][det][group]
+            per_run.append(
+                {k: c for k, c in zip(t["trial"], t["c5"][m], strict=True) if c is not None}
+            )
+    shared = sorted(set.intersection(*(set(r) for r in per_run)))
+    if not shared:
+        raise MvpError(f"{det}/{group}: no trial ran the method in every run")
+    x = np.array([[r[k] for k in shared] for r in per_run], dtype=np.float64) / top_n
+    xa, xb = x[: len(a_runs)], x[len(a_runs) :]
+    rng = np.random.default_rng([2, len(shared), len(a_runs), len(b_runs)])
+    idx = rng.integers(0, len(shared), size=(boot, len(shared)))
+    means_a = np.stack([r[idx].mean(axis=1) for r in xa], axis=1)  # (boot, runs of A)
+    means_b = np.stack([r[idx].mean(axis=1) for r in xb], axis=1)
+    pick_a = rng.integers(0, len(xa), size=(boot, len(xa)))
+    pick_b = rng.integers(0, len(xb), size=(boot, len(xb)))
+    d = np.take_along_axis(means_b, pick_b, 1).mean(1) - np.take_along_axis(
+        means_a, pick_a, 1
+    ).mean(1)
+    lo, hi = np.percentile(100.0 * d, [2.5, 97.5])
+    diff = PairedDiff(100.0 * float(xb.mean() - xa.mean()), float(lo), float(hi))
+    return diff, 100.0 * xa.mean(axis=1), 100.0 * xb.mean(axis=1), len(shared)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--a", type=Path, nargs="+", required=True, help="design A: a run per seed")
+    ap.add_argument("--b", type=Path, nargs="+", required=True, help="design B: a run per seed")
+    ap.add_argument("--method", default="optimized", help="B's method (and A's by default)")
+    ap.add_argument("--method-a", default=None)
+    ap.add_argument("--top-n", type=int, default=5)
+    ap.add_argument("--bootstrap", type=int, default=4000)
+    args = ap.parse_args(argv)
+    a, b = ([json.loads(p.read_text()) for p in ps] for ps in (args.a, args.b))
+    ma = args.method_a or args.method
+    print(
+        f"B ({len(b)} run(s)) {args.method} − A ({len(a)} run(s)) {ma}: difference of the seed means,"
+        " SR-5 points, 95 % two-level bootstrap (trials and seeds)"
+    )
+    print("| Detector | Group | A's runs SR-5 | B's runs SR-5 | ΔSR-5 [CI] | trials |")
+    print("|---|---|---|---|---|---|")
+    n_pairs = 0
+    for det in a[0].get("per_trial", {}):
+        for group in a[0]["per_trial"][det]:
+            if any(group not in r.get("per_trial", {}).get(det, {}) for r in a + b):
+                continue
+            d, sa, sb, n = seed_mean_diff(
+                a, b, det, group, ma, args.method, args.top_n, args.bootstrap
+            )
+            runs = [" / ".join(f"{v:.1f}" for v in s) for s in (sa, sb)]
+            cell = f"{d.diff:+.1f} [{d.low:+.1f}, {d.high:+.1f}]"
+            print(f"| {det} | {group} | {runs[0]} | {runs[1]} | {cell} | {n} |")
+            n_pairs += 1
+    if not n_pairs:
+        raise MvpError("no detector and group in every run's per_trial counts")
+    for name, runs in (("A", a), ("B", b)):
+        if len(runs) == 1:
+            print(f"\n{name} has one run: its training seeds' spread is not in the interval.")
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except MvpError as err:
+        sys.exit(f"seed_compare: {err}")

@@ -12,6 +12,16 @@ bootstrap interval: trials and, per design, seeds (:func:`seed_mean_diff`)::
         [--method optimized] [--method-a optimized]
 
 A design given one run has no seed spread in the interval; the script says so.
+
+``--share NAME[=FILE]`` (repeatable) also prints the share of NAME's gain over initial (the
+label's, the oracle's: methods that run no network) that each design's seed mean realises
+(:func:`seed_mean_share`), NAME's rows read from FILE (a run on the same trials) or else from
+each design's first run; ``--b`` alone, without ``--a``, prints only the shares and each run's
+gain::
+
+    python scripts/seed_compare.py --b S0.json S1.json S2.json \\
+        --share label=metrics/share_trials/label/results_0-999.json \\
+        --share oracle=metrics/share_trials/run2000/results.json
 """
 
 from __future__ import annotations
@@ -80,17 +90,144 @@ def seed_mean_diff(
     return diff, 100.0 * xa.mean(axis=1), 100.0 * xb.mean(axis=1), len(shared)
 
 
+def seed_mean_share(
+    ref_run: dict,
+    runs: Sequence[dict],
+    det: str,
+    group: str,
+    ref: str,
+    mb: str,
+    top_n: int = TOP_N,
+    boot: int = 4000,
+) -> tuple[PairedDiff | None, np.ndarray, int]:
+    """The share (%) of ``ref_run``'s ``ref`` gain over initial that the runs' seed mean realises.
+
+    share = mean over runs of mean(mb − initial) / mean(ref − initial), on the trials where
+    every run's ``mb`` and the reference applied (each run checked against ``ref_run`` by
+    ``metrics.paired_rows``, which refuses other trials).  The interval is the two-level
+    bootstrap of :func:`seed_mean_diff`: the trials (the same indices for the numerators and the
+    denominator) and the runs with replacement; a resample whose reference gain is <= 0 counts
+    as ±inf by its numerator's sign, as in ``metrics.paired_share``.  None when the reference
+    gains nothing on these trials.  Also returns each run's gain over initial (SR-5 points) and
+    the number of trials.
+    """
+    if not runs:
+        raise MvpError("the share needs at least one run (one per training seed)")
+    per_run: list[dict[int, int]] = []
+    for run in runs:
+        paired_rows(ref_run, run, det, group, ["initial", ref], [mb])  # the same trials, or raise
+        t = run["per_trial"][det][group]
+        per_run.append(
+            {
+                k: c - i
+                for k, c, i in zip(t["trial"], t["c5"][mb], t["c5"]["initial"], strict=True)
+                if c is not None
+            }
+        )
+    t = ref_run["per_trial"][det][group]
+    den_of = {
+        k: c - i
+        for k, c, i in zip(t["trial"], t["c5"][ref], t["c5"]["initial"], strict=True)
+        if c is not None
+    }
+    shared = sorted(set(den_of).intersection(*(set(r) for r in per_run)))
+    if not shared:
+        raise MvpError(f"{det}/{group}: no trial ran {ref} in the reference and {mb} in every run")
+    num = np.array([[r[k] for k in shared] for r in per_run], dtype=np.float64) / top_n
+    den = np.array([den_of[k] for k in shared], dtype=np.float64) / top_n
+    gains = 100.0 * num.mean(axis=1)
+    if den.mean() <= 0:
+        return None, gains, len(shared)
+    rng = np.random.default_rng([3, len(shared), len(runs)])
+    idx = rng.integers(0, len(shared), size=(boot, len(shared)))
+    nums = np.stack([r[idx].mean(axis=1) for r in num], axis=1)  # (boot, runs)
+    pick = rng.integers(0, len(runs), size=(boot, len(runs)))
+    bn, bd = np.take_along_axis(nums, pick, 1).mean(1), den[idx].mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(bd > 0, 100.0 * bn / bd, np.where(bn >= 0, np.inf, -np.inf))
+    lo, hi = np.percentile(ratio, [2.5, 97.5], method="nearest")  # no inf - inf
+    share = PairedDiff(100.0 * float(num.mean() / den.mean()), float(lo), float(hi))
+    return share, gains, len(shared)
+
+
+def _share_refs(specs: Sequence[str]) -> list[tuple[str, dict | None]]:
+    """``NAME`` or ``NAME=FILE`` of ``--share``: the method and its run (None: each design's)."""
+    refs: list[tuple[str, dict | None]] = []
+    for spec in specs:
+        name, _, path = spec.partition("=")
+        if not name:
+            raise MvpError(f"--share {spec!r}: give NAME or NAME=FILE (e.g. label=results.json)")
+        if not path:
+            refs.append((name, None))
+            continue
+        try:
+            refs.append((name, json.loads(Path(path).read_text())))
+        except (OSError, json.JSONDecodeError) as err:
+            raise MvpError(
+                f"--share {spec}: cannot read {path} as a metrics file ({err})"
+            ) from None
+    return refs
+
+
+def _print_shares(
+    name: str,
+    runs: Sequence[dict],
+    refs: Sequence[tuple[str, dict | None]],
+    method: str,
+    top_n: int,
+    boot: int,
+) -> None:
+    for ref, ref_run in refs:
+        print(
+            f"\n{name}'s seed mean ({len(runs)} run(s)) {method}: share of {ref}'s gain over"
+            " initial (SR-5, 95 % two-level bootstrap)"
+        )
+        print(
+            "| Detector | Group | runs' gain over initial | seed-mean gain | share % [CI] | trials |"
+        )
+        print("|---|---|---|---|---|---|")
+        base = ref_run if ref_run is not None else runs[0]
+        for det in runs[0].get("per_trial", {}):
+            for group in runs[0]["per_trial"][det]:
+                if group not in base.get("per_trial", {}).get(det, {}):
+                    continue
+                if ref not in base["per_trial"][det][group]["c5"]:
+                    print(f"| {det} | {group} | — | — | — (no {ref} rows) | 0 |")
+                    continue
+                sh, gains, n = seed_mean_share(base, runs, det, group, ref, method, top_n, boot)
+                each = " / ".join(f"{g:+.1f}" for g in gains)
+                cell = (
+                    "— (the reference gains nothing)"
+                    if sh is None
+                    else (f"{sh.diff:.0f} [{sh.low:.0f}, {sh.high:.0f}]")
+                )
+                print(f"| {det} | {group} | {each} | {gains.mean():+.1f} | {cell} | {n} |")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--a", type=Path, nargs="+", required=True, help="design A: a run per seed")
+    ap.add_argument("--a", type=Path, nargs="+", default=[], help="design A: a run per seed")
     ap.add_argument("--b", type=Path, nargs="+", required=True, help="design B: a run per seed")
     ap.add_argument("--method", default="optimized", help="B's method (and A's by default)")
     ap.add_argument("--method-a", default=None)
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--bootstrap", type=int, default=4000)
+    ap.add_argument(
+        "--share",
+        action="append",
+        default=[],
+        metavar="NAME[=FILE]",
+        help="also print the share of NAME's gain over initial that each design's seed mean realises",
+    )
     args = ap.parse_args(argv)
     a, b = ([json.loads(p.read_text()) for p in ps] for ps in (args.a, args.b))
     ma = args.method_a or args.method
+    refs = _share_refs(args.share)
+    if not a:
+        if not refs:
+            raise MvpError("give --a A_RUNS... to compare two designs, or --share to print shares")
+        _print_shares("B", b, refs, args.method, args.top_n, args.bootstrap)
+        return
     print(
         f"B ({len(b)} run(s)) {args.method} − A ({len(a)} run(s)) {ma}: difference of the seed means,"
         " SR-5 points, 95 % two-level bootstrap (trials and seeds)"
@@ -113,7 +250,13 @@ def main(argv: list[str] | None = None) -> None:
         raise MvpError("no detector and group in every run's per_trial counts")
     for name, runs in (("A", a), ("B", b)):
         if len(runs) == 1:
-            print(f"\n{name} has one run: its training seeds' spread is not in the interval.")
+            print(
+                f"\n{name} has one run: its training seeds' spread is not in the interval"
+                " (none is needed for a method that runs no network, e.g. initial)."
+            )
+    for name, runs, m in (("A", a, ma), ("B", b, args.method)):
+        if m != "initial":  # the base of every share: nothing to print
+            _print_shares(name, runs, refs, m, args.top_n, args.bootstrap)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.errors import MvpError
-from pipeline.metrics import paired_runs
+from pipeline.metrics import paired_runs, paired_runs_share
 
 SPEC = importlib.util.spec_from_file_location(
     "seed_compare", Path(__file__).resolve().parents[1] / "scripts" / "seed_compare.py"
@@ -83,3 +83,79 @@ def test_script_prints_each_run_and_the_difference(initial, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "| antipodal | similar |" in out and f"| {N} |" in out
     assert "B has one run" in out and "A has one run" not in out
+
+
+def _with_ref(run: dict, ref: np.ndarray, name: str = "label") -> dict:
+    """``run`` with a network-free reference method (the label's, the oracle's) added."""
+    t = run["per_trial"]["antipodal"]["similar"]
+    t["c1"][name], t["c5"][name] = [int(x > 0) for x in ref], [int(x) for x in ref]
+    return run
+
+
+def test_one_seed_share_is_the_paired_share(initial):
+    b = _design(initial, [0], 9)
+    ref = _with_ref(_run(initial, initial), np.clip(initial + 1, 0, 5))
+    sh, gains, n = seed_compare.seed_mean_share(
+        ref, b, "antipodal", "similar", "label", "optimized"
+    )
+    want, _ = paired_runs_share(ref, b[0], "antipodal", "similar", "label", "optimized")
+    assert n == N and sh.diff == pytest.approx(want.diff)
+    assert gains[0] == pytest.approx(want.diff * np.mean(np.clip(initial + 1, 0, 5) - initial) / 5)
+    assert sh.low < sh.diff < sh.high
+
+
+def test_seed_spread_widens_the_share_interval(initial):
+    ref = _with_ref(_run(initial, initial), np.clip(initial + 2, 0, 5))
+    same = _design(initial, [1, 1, 1], 10)
+    spread = [_run(initial, np.clip(initial + k, 0, 5)) for k in (0, 1, 2)]
+    s_same, *_ = seed_compare.seed_mean_share(
+        ref, same, "antipodal", "similar", "label", "optimized"
+    )
+    s_spread, g, _ = seed_compare.seed_mean_share(
+        ref, spread, "antipodal", "similar", "label", "optimized"
+    )
+    assert np.ptp(g) > 20
+    assert (s_spread.high - s_spread.low) > 2 * (s_same.high - s_same.low)
+
+
+def test_share_without_a_reference_gain_or_on_other_trials(initial):
+    b = _design(initial, [0, 1], 11)
+    flat = _with_ref(_run(initial, initial), initial)  # the reference gains nothing
+    sh, gains, n = seed_compare.seed_mean_share(
+        flat, b, "antipodal", "similar", "label", "optimized"
+    )
+    assert sh is None and n == N and len(gains) == 2
+    other = _with_ref(_run(np.clip(initial + 1, 0, 5), initial), initial + 1)
+    with pytest.raises(MvpError, match="not the same trials"):
+        seed_compare.seed_mean_share(other, b, "antipodal", "similar", "label", "optimized")
+    with pytest.raises(MvpError, match="not in run A"):
+        seed_compare.seed_mean_share(b[0], b, "antipodal", "similar", "label", "optimized")
+
+
+def test_script_prints_shares_from_a_reference_file(initial, tmp_path, capsys):
+    paths = []
+    for i, run in enumerate(_design(initial, [0, 1], 12)):
+        paths.append(tmp_path / f"r{i}.json")
+        paths[-1].write_text(json.dumps(run))
+    ref = tmp_path / "label.json"
+    ref.write_text(json.dumps(_with_ref(_run(initial, initial), np.clip(initial + 2, 0, 5))))
+    seed_compare.main(["--b", *map(str, paths), "--share", f"label={ref}"])
+    out = capsys.readouterr().out
+    assert "share of label's gain" in out and "| antipodal | similar |" in out
+    with pytest.raises(MvpError, match="give --a"):
+        seed_compare.main(["--b", str(paths[0])])
+    with pytest.raises(MvpError, match="cannot read"):
+        seed_compare.main(["--b", str(paths[0]), "--share", f"label={tmp_path / 'none.json'}"])
+
+
+def test_script_gives_no_share_for_the_initial_view(initial, tmp_path, capsys):
+    ref = tmp_path / "label.json"
+    ref.write_text(json.dumps(_with_ref(_run(initial, initial), np.clip(initial + 2, 0, 5))))
+    b = tmp_path / "b.json"
+    b.write_text(json.dumps(_design(initial, [1], 13)[0]))
+    seed_compare.main(
+        ["--a", str(ref), "--method-a", "initial", "--b", str(b), "--share", f"label={ref}"]
+    )
+    out = capsys.readouterr().out
+    assert "B's seed mean (1 run(s)) optimized: share of label's gain" in out
+    assert "A's seed mean" not in out

@@ -7,7 +7,7 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export MUJOCO_GL := egl
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup setup-cgn repro paper ablations ablations-evaluate results test test-fast lint bench lock upgrade-check
+.PHONY: setup setup-cgn repro paper ablations ablations-evaluate results results-seeds test test-fast lint bench lock upgrade-check
 
 LOCK := requirements.lock
 
@@ -55,6 +55,16 @@ RESULTS_ARGS ?=
 
 results: $(CGN_STAMP)  ## the README's headline tables (400 trials per group: 37 min on an idle AVX2 EPYC, session 31)
 	mvp results --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/results.json --report reports/results.md --plots plots/results $(RESULTS_ARGS)
+
+# `make results`' network retrained with each of SEEDS (train.seed; the same samples) and run on
+# the same trials (initial, optimized): the seed mean's gain and its shares of the label's and
+# the oracle's gain, intervals over trials and seeds -> reports/seeds.md, metrics/seeds.json
+# (about 10 min per seed at 400 trials per group on 2 cores; SEED_ARGS: e.g. --set train.epochs=4)
+SEEDS ?= 1 2
+SEED_ARGS ?=
+
+results-seeds: $(STAMP)  ## make results over training seeds (after make results) -> reports/seeds.md
+	python scripts/seed_results.py --seeds $(SEEDS) $(SEED_ARGS)
 
 # every test, Contact-GraspNet's included (MVP_REQUIRE_CGN=1: its tests fail, not skip, without it)
 test: $(CGN_STAMP)

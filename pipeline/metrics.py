@@ -154,11 +154,18 @@ def paired_share(
     if den.mean() <= 0:
         return None
     idx = rng.integers(0, n, size=(resamples, n))  # (B, n)
-    bn, bd = num[idx].mean(axis=1), den[idx].mean(axis=1)
+    lo, hi = share_interval(num[idx].mean(axis=1), den[idx].mean(axis=1))
+    return PairedDiff(100.0 * float(num.mean() / den.mean()), lo, hi)
+
+
+def share_interval(bn: np.ndarray, bd: np.ndarray) -> tuple[float, float]:
+    """The 95 % percentile interval (%) of a share over resamples: numerators ``bn`` and
+    reference gains ``bd``, (B,) each.  A resample whose reference gain is <= 0 counts as
+    -inf / +inf by its numerator's sign (see :func:`paired_share`)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(bd > 0, 100.0 * bn / bd, np.where(bn >= 0, np.inf, -np.inf))
     lo, hi = np.percentile(ratio, [2.5, 97.5], method="nearest")  # no inf - inf
-    return PairedDiff(100.0 * float(num.mean() / den.mean()), float(lo), float(hi))
+    return float(lo), float(hi)
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:

@@ -37,7 +37,20 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.errors import MvpError  # noqa: E402
-from pipeline.metrics import TOP_N, PairedDiff, paired_rows  # noqa: E402
+from pipeline.metrics import TOP_N, PairedDiff, paired_rows, share_interval  # noqa: E402
+
+
+def _c5_by_trial(run: dict, det: str, group: str, m: str) -> dict[int, int]:
+    """{trial: method ``m``'s SR-5 count} of one run, the trials where ``m`` applied."""
+    t = run["per_trial"][det][group]
+    return {k: c for k, c in zip(t["trial"], t["c5"][m], strict=True) if c is not None}
+
+
+def _resampled_mean(x: np.ndarray, idx: np.ndarray, pick: np.ndarray) -> np.ndarray:
+    """(boot,) means over the runs: each run's rows ``x`` (runs, trials) averaged over the
+    trials ``idx`` (boot, trials), then the runs drawn by ``pick`` (boot, runs) averaged."""
+    means = np.stack([r[idx].mean(axis=1) for r in x], axis=1)  # (boot, runs)
+    return np.take_along_axis(means, pick, 1).mean(1)
 
 
 def seed_mean_diff(
@@ -67,10 +80,7 @@ def seed_mean_diff(
     for runs, m in ((a_runs, ma), (b_runs, mb)):
         for run in runs:
             paired_rows(a_runs[0], run, det, group, ["initial"], [m])  # the same trials, or raise
-            t = run["per_trial"][det][group]
-            per_run.append(
-                {k: c for k, c in zip(t["trial"], t["c5"][m], strict=True) if c is not None}
-            )
+            per_run.append(_c5_by_trial(run, det, group, m))
     shared = sorted(set.intersection(*(set(r) for r in per_run)))
     if not shared:
         raise MvpError(f"{det}/{group}: no trial ran the method in every run")
@@ -78,13 +88,9 @@ def seed_mean_diff(
     xa, xb = x[: len(a_runs)], x[len(a_runs) :]
     rng = np.random.default_rng([2, len(shared), len(a_runs), len(b_runs)])
     idx = rng.integers(0, len(shared), size=(boot, len(shared)))
-    means_a = np.stack([r[idx].mean(axis=1) for r in xa], axis=1)  # (boot, runs of A)
-    means_b = np.stack([r[idx].mean(axis=1) for r in xb], axis=1)
     pick_a = rng.integers(0, len(xa), size=(boot, len(xa)))
     pick_b = rng.integers(0, len(xb), size=(boot, len(xb)))
-    d = np.take_along_axis(means_b, pick_b, 1).mean(1) - np.take_along_axis(
-        means_a, pick_a, 1
-    ).mean(1)
+    d = _resampled_mean(xb, idx, pick_b) - _resampled_mean(xa, idx, pick_a)
     lo, hi = np.percentile(100.0 * d, [2.5, 97.5])
     diff = PairedDiff(100.0 * float(xb.mean() - xa.mean()), float(lo), float(hi))
     return diff, 100.0 * xa.mean(axis=1), 100.0 * xb.mean(axis=1), len(shared)
@@ -113,23 +119,16 @@ def seed_mean_share(
     """
     if not runs:
         raise MvpError("the share needs at least one run (one per training seed)")
+
+    def gain(run: dict, m: str) -> dict[int, int]:  # m − initial, trial by trial
+        c, i = _c5_by_trial(run, det, group, m), _c5_by_trial(run, det, group, "initial")
+        return {k: v - i[k] for k, v in c.items()}
+
     per_run: list[dict[int, int]] = []
     for run in runs:
         paired_rows(ref_run, run, det, group, ["initial", ref], [mb])  # the same trials, or raise
-        t = run["per_trial"][det][group]
-        per_run.append(
-            {
-                k: c - i
-                for k, c, i in zip(t["trial"], t["c5"][mb], t["c5"]["initial"], strict=True)
-                if c is not None
-            }
-        )
-    t = ref_run["per_trial"][det][group]
-    den_of = {
-        k: c - i
-        for k, c, i in zip(t["trial"], t["c5"][ref], t["c5"]["initial"], strict=True)
-        if c is not None
-    }
+        per_run.append(gain(run, mb))
+    den_of = gain(ref_run, ref)
     shared = sorted(set(den_of).intersection(*(set(r) for r in per_run)))
     if not shared:
         raise MvpError(f"{det}/{group}: no trial ran {ref} in the reference and {mb} in every run")
@@ -140,13 +139,9 @@ def seed_mean_share(
         return None, gains, len(shared)
     rng = np.random.default_rng([3, len(shared), len(runs)])
     idx = rng.integers(0, len(shared), size=(boot, len(shared)))
-    nums = np.stack([r[idx].mean(axis=1) for r in num], axis=1)  # (boot, runs)
     pick = rng.integers(0, len(runs), size=(boot, len(runs)))
-    bn, bd = np.take_along_axis(nums, pick, 1).mean(1), den[idx].mean(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(bd > 0, 100.0 * bn / bd, np.where(bn >= 0, np.inf, -np.inf))
-    lo, hi = np.percentile(ratio, [2.5, 97.5], method="nearest")  # no inf - inf
-    share = PairedDiff(100.0 * float(num.mean() / den.mean()), float(lo), float(hi))
+    lo, hi = share_interval(_resampled_mean(num, idx, pick), den[idx].mean(axis=1))
+    share = PairedDiff(100.0 * float(num.mean() / den.mean()), lo, hi)
     return share, gains, len(shared)
 
 

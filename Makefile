@@ -59,7 +59,7 @@ results: $(CGN_STAMP)  ## the README's headline tables (400 trials per group: 37
 # `make results`' network retrained with each of SEEDS (train.seed; the same samples) and run on
 # the same trials (initial, optimized): the seed mean's gain and its shares of the label's and
 # the oracle's gain, intervals over trials and seeds -> reports/seeds.md, metrics/seeds.json
-# (about 10 min per seed at 400 trials per group on 2 cores; SEED_ARGS: e.g. --set train.epochs=4)
+# (about 9 min per seed at 400 trials per group on 2 cores, session 45; SEED_ARGS: e.g. --set train.epochs=4)
 SEEDS ?= 1 2
 SEED_ARGS ?=
 

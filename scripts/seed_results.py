@@ -23,8 +23,9 @@ between retrained networks is in the interval::
     python scripts/seed_results.py --seeds 1 2 [--reference metrics/results.json] \\
         [--params params.yaml] [--set KEY=VALUE ...] [--dry-run]
 
-It costs one training and one ``initial,optimized`` evaluation per seed (about 7 + 3 min at the
-default's 400 trials per group on 2 cores).
+It costs one training and one ``initial,optimized`` evaluation per seed: 514-578 s each at the
+default's 400 trials per group on 2 cores of an AVX-512 EPYC (about 5 min 20 s + 3 min 50 s;
+session 45, docs/results.md "Training seeds").
 """
 
 from __future__ import annotations

@@ -207,6 +207,7 @@ stages:
       - pipeline/model/registry.py
       - pipeline/model/resnet.py
       - pipeline/model/traced.py
+      - pipeline/rng.py
       - pipeline/sim/camera.py
       - pipeline/training.py
     params:

@@ -105,6 +105,7 @@ train:
   gamma: 0.7
   lambda_rot: 0.1         # Eq. 3 weight of the rotation term (1.0 let it dominate the loss ~12x)
   critic_weight: 0.01     # weight of a model.critic head's loss (1 = a constant score); read only with model.critic
+  holdout_objects: 0      # >0: leave this many training objects out, score them each epoch (docs/holdout.md)
   num_workers: 0
   shuffle_buffer: 1024
   device: cpu

@@ -348,6 +348,12 @@ class TrainConfig(_Section):
         description="weight of a model.critic head's loss, 1 = no better than a constant score "
         "(docs/critic.md); read only with model.critic",
     )
+    holdout_objects: int = Field(
+        0,
+        ge=0,
+        description="training objects whose samples the network never trains on, scored each "
+        "epoch as holdout/ (an unseen-object error; docs/holdout.md); 0 = train on all",
+    )
     num_workers: int = Field(0, ge=0)
     shuffle_buffer: int = Field(1024, ge=1)
     device: Literal["cpu", "cuda", "auto"] = "cpu"

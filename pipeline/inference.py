@@ -133,8 +133,11 @@ def params_hash(cfg_model: ModelConfig, cfg_train: TrainConfig) -> str:
 
     A null ``train.seed`` (the global seed's training, as before the field existed) is left out,
     so those checkpoints keep their hash; the global seed itself is never part of it.  So is
-    ``train.critic_weight`` for a model without ``model.critic``, which never reads it."""
+    ``train.critic_weight`` for a model without ``model.critic``, which never reads it, and a
+    zero ``train.holdout_objects`` (training on every object, as before the field existed)."""
     exclude = set() if cfg_train.seed is not None else {"seed"}
+    if cfg_train.holdout_objects == 0:
+        exclude.add("holdout_objects")
     if not cfg_model.critic:
         exclude.add("critic_weight")
     train = cfg_train.model_dump(mode="json", exclude=exclude or None)

@@ -36,6 +36,7 @@ class Stream(StrEnum):
     SAMPLES_SCENE = "samples-scene"  # samples.label: scene's candidate views: (index, attempt[, k])
     SAMPLES_WALL = "samples-wall"  # samples.wall_share: is this sample a wall pose? (index)
     SPLIT = "split"  # the train/val shard permutation (an item of SAMPLES)
+    HOLDOUT = "train-holdout"  # train.holdout_objects: which objects training leaves out
     EVALUATE = "evaluate"  # one evaluation trial / declutter round / bootstrap
 
 

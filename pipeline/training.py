@@ -34,6 +34,7 @@ from pipeline.inference import checkpoint_payload, params_hash
 from pipeline.io import atomic_file, write_json
 from pipeline.model.loss import critic_loss, mvp_loss
 from pipeline.model.mvpnet import MVPNet, build_model
+from pipeline.rng import Stream, item_rng
 
 
 def resolve_device(name: str) -> torch.device:
@@ -97,16 +98,26 @@ def mean_quaternion(q: np.ndarray) -> np.ndarray:
     return geometry.canonical_quat(vecs[:, -1])
 
 
-def reference_predictions(samples_path: Path | str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def reference_predictions(
+    samples_path: Path | str,
+    train_rows: np.ndarray | None = None,
+    target: tuple[str, np.ndarray | None] = ("test", None),
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Reference predictors' (Δt (N, 3), Δq (N, 4)) on the test split.
 
     ``mean_delta``: the training-mean ΔT.  ``centroid_offset``: the mean training offset object
     centre -> t_best (world frame, Eq. 1) placed at the observed cloud's centroid; it uses the
     test camera's world pose, which the network never sees.  ``centroid_offset_camera``: the same
-    rule in the camera frame only (the network's information).
+    rule in the camera frame only (the network's information).  ``train_rows``: the training
+    rows the means are taken over (None = all); ``target``: (split, rows or None) predicted, the
+    test split by default (``train.holdout_objects`` predicts the held-out objects' rows).
     """
+    pick = slice(None) if train_rows is None else train_rows
+    split, rows = target
+    at = slice(None) if rows is None else rows
     tr = read_arrays(samples_path, "train", ("delta_t", "delta_q", "obj_pose", "p_cam_obj"))
-    te = read_arrays(samples_path, "test", ("points", "cam_pose"))
+    tr = {k: v[pick] for k, v in tr.items()}
+    te = {k: v[at] for k, v in read_arrays(samples_path, split, ("points", "cam_pose")).items()}
     n = len(te["cam_pose"])
     mean_dt = tr["delta_t"].astype(np.float64).mean(axis=0)
     mean_dq = mean_quaternion(tr["delta_q"])
@@ -124,7 +135,7 @@ def reference_predictions(samples_path: Path | str) -> dict[str, tuple[np.ndarra
         )
     # the same rule from the camera frame alone (what the network sees): mean training offset
     # centroid -> t_best in camera coordinates, looking back at the centroid with camera -y up
-    tr_pts = read_arrays(samples_path, "train", ("points",))["points"]
+    tr_pts = read_arrays(samples_path, "train", ("points",))["points"][pick]
     cam_offset = (tr["delta_t"].astype(np.float64) - tr_pts.astype(np.float64).mean(axis=1)).mean(0)
     c_te = te["points"].astype(np.float64).mean(axis=1)  # (N, 3)
     dts_cam = c_te + cam_offset
@@ -175,6 +186,10 @@ def train_epoch(
     sums: dict[str, float] = {}
     n = 0
     for batch in loader:
+        if len(batch["delta_t"]) == 1 and loader.batch_size != 1:
+            # a split's (or a loader worker's) last batch of one sample: BatchNorm has no
+            # statistics for it and training would stop; it is left out of this epoch
+            continue
         b = _to(batch, device)
         if critic is None:
             dt, dq = net(*model_inputs(net, b))
@@ -250,9 +265,25 @@ def evaluate_split(
     metrics = {"loss": float(loss), **pose_errors(dt_hat, dq_hat, dt, dq)}
     if critic is not None:
         s_hat, s = scored
-        a = read_arrays(critic[0], loader.dataset.split, ("scene_dt",))
-        metrics |= critic_metrics(s_hat, s, a["scene_dt"].astype(np.float64), dt, critic[1])
+        ds = loader.dataset
+        views = read_arrays(critic[0], ds.split, ("scene_dt",))["scene_dt"][ds.rows]
+        metrics |= critic_metrics(s_hat, s, views.astype(np.float64), dt, critic[1])
     return metrics
+
+
+def holdout_objects(samples_path: Path | str, n: int, seed: int) -> tuple[int, ...]:
+    """The ``n`` objects (``object_index`` values) that ``train.holdout_objects`` leaves out of
+    training, drawn from the train split's objects with the training ``seed``; () for 0."""
+    if n == 0:
+        return ()
+    ids = np.unique(read_arrays(samples_path, "train", ("object_index",))["object_index"])
+    if n >= len(ids):
+        raise MvpError(
+            f"train.holdout_objects: {n}, but {samples_path}/train holds {len(ids)} objects; "
+            f"hold out at most {len(ids) - 1} so that some remain to train on"
+        )
+    chosen = item_rng(seed, Stream.HOLDOUT).choice(ids, size=n, replace=False)
+    return tuple(sorted(int(i) for i in chosen))
 
 
 def train(
@@ -267,15 +298,19 @@ def train(
     """Train on ``samples.zarr`` ``train/``, evaluate on ``test/``; write checkpoint and metrics.
 
     Returns the metrics dict written to ``metrics_path``: per-split losses and errors of the
-    final model, the reference predictors' errors, and ``beats_references``.
+    final model, the reference predictors' errors, and ``beats_references``.  With
+    ``train.holdout_objects``, the held-out objects' rows leave both splits, and their train
+    split's rows are scored each epoch as ``holdout/`` (with the references' errors on them).
     """
-    _, info = open_store(samples_path)
+    root, info = open_store(samples_path)
     if info.sizes["test"] == 0:
         raise MvpError(
             f"{samples_path}/test: empty; raise samples.test_fraction so training can be evaluated"
         )
     device = resolve_device(cfg_train.device)
     scene = cfg_model.critic  # the critic head trains on the samples' scene scores
+    held = holdout_objects(samples_path, cfg_train.holdout_objects, seed)
+    drop = held or None
     # decoded shards kept for the run (in this process): read once, not once per epoch
     blocks: dict = {}
     train_ds = SamplesDataset(
@@ -286,8 +321,17 @@ def train(
         seed=seed,
         cache=blocks,
         scene=scene,
+        drop_objects=drop,
     )
-    test_ds = SamplesDataset(samples_path, "test", shuffle=False, cache=blocks, scene=scene)
+    test_ds = SamplesDataset(
+        samples_path, "test", shuffle=False, cache=blocks, scene=scene, drop_objects=drop
+    )
+    holdout_dl = None
+    if held:
+        holdout_ds = SamplesDataset(
+            samples_path, "train", shuffle=False, cache=blocks, scene=scene, only_objects=held
+        )
+        holdout_dl = make_loader(holdout_ds, cfg_train.batch_size, cfg_train.num_workers)
     critic = None
     if scene:
         scores = read_arrays(samples_path, "train", ("scene_score",))["scene_score"]
@@ -321,6 +365,16 @@ def train(
                 live.log_metric(f"train/{k}", v)
             for k, v in te.items():
                 live.log_metric(f"test/{k}", v)
+            if holdout_dl is not None:
+                ho = evaluate_split(
+                    net,
+                    holdout_dl,
+                    cfg_train.lambda_rot,
+                    device,
+                    None if critic is None else (samples_path, critic[1]),
+                )
+                for k, v in ho.items():
+                    live.log_metric(f"holdout/{k}", v)
             live.log_metric("lr", opt.param_groups[0]["lr"], plot=True)
             live.next_step()
             sched.step()
@@ -328,21 +382,33 @@ def train(
                 loss=f"{tr['loss']:.3f}",
                 t_cm=f"{te['trans_err_cm']:.1f}",
                 r_deg=f"{te['rot_err_deg']:.1f}",
+                **({} if holdout_dl is None else {"holdout_cm": f"{ho['trans_err_cm']:.1f}"}),
             )
         train_eval = evaluate_split(
             net,
             make_loader(
-                SamplesDataset(samples_path, "train", shuffle=False, cache=blocks),
+                SamplesDataset(
+                    samples_path, "train", shuffle=False, cache=blocks, drop_objects=drop
+                ),
                 cfg_train.batch_size,
             ),
             cfg_train.lambda_rot,
             device,
         )
-    dt_test = read_arrays(samples_path, "test", ("delta_t", "delta_q"))
-    refs = {
-        name: pose_errors(dt_hat, dq_hat, dt_test["delta_t"], dt_test["delta_q"])
-        for name, (dt_hat, dq_hat) in reference_predictions(samples_path).items()
-    }
+    train_rows = None if not held else train_ds.rows
+
+    def reference_errors(split: str, rows: np.ndarray | None) -> dict[str, dict[str, float]]:
+        at = slice(None) if rows is None else rows
+        truth = {
+            k: v[at] for k, v in read_arrays(samples_path, split, ("delta_t", "delta_q")).items()
+        }
+        preds = reference_predictions(samples_path, train_rows, (split, rows))
+        return {
+            name: pose_errors(dt_hat, dq_hat, truth["delta_t"], truth["delta_q"])
+            for name, (dt_hat, dq_hat) in preds.items()
+        }
+
+    refs = reference_errors("test", None if not held else test_ds.rows)
     beats_each = {
         name: all(te[k] < r[k] for k in ("trans_err_cm", "rot_err_deg")) for name, r in refs.items()
     }
@@ -355,10 +421,18 @@ def train(
         "beats_references": bool(beats),
         "beats_reference": beats_each,
         "epochs": cfg_train.epochs,
-        "n_train": info.sizes["train"],
-        "n_test": info.sizes["test"],
+        "n_train": len(train_ds),
+        "n_test": len(test_ds),
         "params_hash": phash,
     }
+    if held:
+        names = list(root.attrs.get("object_ids", []))
+        metrics |= {
+            "holdout": ho,
+            "reference_holdout": reference_errors("train", holdout_ds.rows),
+            "holdout_objects": [names[i] if i < len(names) else str(i) for i in held],
+            "n_holdout": len(holdout_ds),
+        }
     if critic is not None:
         metrics["critic_scale2"] = critic[1]
     with atomic_file(out_checkpoint) as tmp:

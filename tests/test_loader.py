@@ -144,3 +144,30 @@ def test_bad_stores_raise_one_clear_error(tmp_path, store):
     shutil.rmtree(broken / "test")
     with pytest.raises(MvpError, match="group 'test' missing"):
         open_store(broken)
+
+
+def _objects(store, split: str) -> np.ndarray:
+    from pipeline.dataset.loader import read_arrays
+
+    return read_arrays(store, split, ("object_index",))["object_index"]
+
+
+def test_object_filter_keeps_or_drops_one_objects_rows(store):
+    """``train.holdout_objects``' filter: only_objects yields exactly those objects' rows (their
+    split indices, in stored order; shuffled, the same set once each), drop_objects the rest."""
+    obj = _objects(store, "train")
+    k = int(obj[0])
+    only = SamplesDataset(store, "train", shuffle=False, only_objects=[k])
+    rest = SamplesDataset(store, "train", shuffle=False, drop_objects=[k])
+    assert _indices(only) == list(np.flatnonzero(obj == k)) == list(only.rows)
+    assert _indices(rest) == list(np.flatnonzero(obj != k)) == list(rest.rows)
+    assert len(only) + len(rest) == len(obj) and 0 < len(only) < len(obj)
+    shuffled = SamplesDataset(store, "train", shuffle=True, buffer=3, drop_objects=[k])
+    assert sorted(_indices(shuffled)) == _indices(rest)
+    batch = next(iter(make_loader(only, 64)))
+    whole = next(iter(make_loader(SamplesDataset(store, "train", shuffle=False), 64)))
+    assert torch.equal(batch["points"], whole["points"][only.rows])
+    with pytest.raises(ValueError, match="not both"):
+        SamplesDataset(store, "train", shuffle=False, only_objects=[k], drop_objects=[k])
+    with pytest.raises(MvpError, match="train.holdout_objects"):
+        SamplesDataset(store, "train", shuffle=False, drop_objects=np.unique(obj).tolist())

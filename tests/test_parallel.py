@@ -72,7 +72,9 @@ def _tasks_held(item: tuple) -> int:
 
     from distributed import get_worker
 
-    time.sleep(0.02)  # a task's length, so the client's releases keep up as in a real stage
+    # a task's length, so the client's releases keep up as in a real stage (whose tasks take
+    # seconds); at 0.02 s one run of make test-fast saw 16 held (session 46)
+    time.sleep(0.05)
     return len(get_worker().state.tasks)
 
 

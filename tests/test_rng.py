@@ -45,6 +45,7 @@ def test_stream_members_hash_as_their_old_strings():
     new = {
         "samples-scene",  # session 27: samples.label: scene's candidate views
         "samples-wall",  # session 35: samples.wall_share's choice of the wall-pose samples
+        "train-holdout",  # session 46: train.holdout_objects' choice of the held-out objects
     }
     assert {s.value for s in Stream} == old | new
     for s in Stream:

@@ -182,3 +182,63 @@ def test_train_seed_retrains_on_the_same_samples(store, tmp_path):
     assert all(torch.equal(retrain[k], same[k]) for k in retrain)
     assert not all(torch.equal(base[k], retrain[k]) for k in base)
     assert all(torch.equal(base[k], v) for k, v in run("t0", 3, 0).items())
+
+
+def test_holdout_objects_are_never_trained_on_and_scored_each_epoch(store, tmp_path, monkeypatch):
+    """``train.holdout_objects``: the held-out objects' rows leave both splits; no training
+    batch holds one; their train-split rows are scored each epoch (``holdout/``) and at the end,
+    beside the references' errors on them."""
+    import pipeline.training as training
+    from pipeline.dataset.loader import read_arrays
+
+    seen: list[int] = []
+    real = training.train_epoch
+
+    def spy(net, loader, *args, **kw):
+        seen.extend(int(i) for b in loader for i in b["index"])
+        return real(net, loader, *args, **kw)
+
+    monkeypatch.setattr(training, "train_epoch", spy)
+    cfg = TINY_TRAIN.model_copy(update={"holdout_objects": 1})
+    m = _run(store, tmp_path, cfg_train=cfg)
+    held = training.holdout_objects(store, 1, 0)
+    obj_tr = read_arrays(store, "train", ("object_index",))["object_index"]
+    obj_te = read_arrays(store, "test", ("object_index",))["object_index"]
+    held_rows = set(np.flatnonzero(np.isin(obj_tr, held)).tolist())
+    assert held_rows and not held_rows & set(seen)
+    assert sorted(set(seen)) == sorted(set(range(len(obj_tr))) - held_rows)
+    assert m["n_train"] == len(obj_tr) - len(held_rows) and m["n_holdout"] == len(held_rows)
+    assert m["n_test"] == int((~np.isin(obj_te, held)).sum())
+    assert m["holdout_objects"] == [f"box{i}" for i in held]
+    assert {"trans_err_cm", "rot_err_deg", "loss"} <= set(m["holdout"])
+    assert set(m["reference_holdout"]) == set(m["reference"])
+    rows = (tmp_path / "live" / "plots" / "metrics" / "holdout" / "trans_err_cm.tsv").read_text()
+    assert len(rows.splitlines()) == 1 + cfg.epochs
+    assert m["params_hash"] != params_hash(TINY_MODEL, TINY_TRAIN)
+    with pytest.raises(MvpError, match="train.holdout_objects: 4, but .* holds 4 objects"):
+        _run(store, tmp_path / "all", cfg_train=cfg.model_copy(update={"holdout_objects": 4}))
+
+
+def test_no_holdout_keeps_the_committed_checkpoints_hash():
+    """A zero ``train.holdout_objects`` is left out of the params hash, so the default's
+    checkpoint (``metrics/train.json``, committed) keeps the hash it was trained under."""
+    from pathlib import Path
+
+    from pipeline.config import load_params
+
+    root = Path(__file__).resolve().parents[1]
+    params = load_params(root / "params.yaml")
+    committed = json.loads((root / "metrics" / "train.json").read_text())["params_hash"]
+    assert params.train.holdout_objects == 0
+    assert params_hash(params.model, params.train) == committed
+    one = params.train.model_copy(update={"holdout_objects": 1})
+    assert params_hash(params.model, one) != committed
+
+
+def test_a_last_batch_of_one_sample_is_left_out_not_fatal(tmp_path):
+    """17 training samples at batch 8 leave a last batch of one, on which BatchNorm has no
+    statistics: the epoch skips it instead of stopping with torch's error."""
+    small = write_synthetic_samples(tmp_path / "s.zarr", 17, 4, n_points=32, mask_size=32)
+    cfg = TINY_TRAIN.model_copy(update={"epochs": 1})
+    m = _run(small, tmp_path / "run", cfg_train=cfg)
+    assert m["n_train"] == 17 and np.isfinite(m["train"]["trans_err_cm"])

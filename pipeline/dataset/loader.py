@@ -8,7 +8,7 @@ Order depends only on (seed, epoch, num_workers), never on timing.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,6 +111,10 @@ class SamplesDataset(IterableDataset):
             shard (0.8 s for the default's training split, against 23 s).
             Same items, same order (the shuffle acts on shards and items, not on reads).  In a
             loader worker process the cache lives only as long as the worker.
+        only_objects / drop_objects: keep only the rows of these objects (``object_index``
+            values), or every row but theirs (``train.holdout_objects``: the network trains
+            without some objects and is scored on them).  ``index`` stays the row in the split;
+            :attr:`rows` lists the rows kept.
     """
 
     def __init__(
@@ -123,11 +127,28 @@ class SamplesDataset(IterableDataset):
         seed: int = 0,
         cache: dict | None = None,
         scene: bool = False,
+        only_objects: Collection[int] | None = None,
+        drop_objects: Collection[int] | None = None,
     ) -> None:
         super().__init__()
         if split not in SPLITS:
             raise MvpError(f"split {split!r}: use one of {SPLITS}")
+        if only_objects is not None and drop_objects is not None:
+            raise ValueError("SamplesDataset: give only_objects or drop_objects, not both")
         root, self.info = open_store(path)
+        n = self.info.sizes[split]
+        self.rows = np.arange(n)
+        self._keep: np.ndarray | None = None  # (n,) bool where rows are filtered by object
+        if only_objects is not None or drop_objects is not None:
+            index = np.asarray(root[split]["object_index"][:])
+            chosen = np.isin(index, np.asarray(list(only_objects or drop_objects or ()), int))
+            self._keep = chosen if only_objects is not None else ~chosen
+            self.rows = np.flatnonzero(self._keep)
+            if len(self.rows) == 0:
+                raise MvpError(
+                    f"{path}/{split}: no sample left after the object filter; hold out fewer "
+                    "objects (train.holdout_objects)"
+                )
         missing = [a for a in SCENE_ARRAYS if scene and a not in root[split]]
         if missing:
             raise MvpError(
@@ -142,14 +163,14 @@ class SamplesDataset(IterableDataset):
         self.cache = cache
 
     def __len__(self) -> int:
-        return self.info.sizes[self.split]
+        return len(self.rows)
 
     def set_epoch(self, epoch: int) -> None:
         """Call before each epoch (before creating the iterator: workers copy the dataset)."""
         self.epoch = epoch
 
     def _my_shards(self) -> tuple[list[tuple[int, int]], int]:
-        shards = shard_ranges(len(self), self.info.shard_size)
+        shards = shard_ranges(self.info.sizes[self.split], self.info.shard_size)
         if self.shuffle:
             perm = np.random.default_rng([self.seed, self.epoch]).permutation(len(shards))
             shards = [shards[i] for i in perm]
@@ -187,6 +208,8 @@ class SamplesDataset(IterableDataset):
             mask, points, dt, dq = b["mask"], b["points"], b["delta_t"], b["delta_q"]
             cam_q, obj_rel = b["cam_q"], b["obj_rel"]
             for i in range(s1 - s0):
+                if self._keep is not None and not self._keep[s0 + i]:
+                    continue
                 extra = {name: b[name][i] for name in SCENE_ARRAYS if self.scene}
                 yield {
                     **extra,

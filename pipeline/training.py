@@ -342,6 +342,7 @@ def train(
                 "critic has nothing to learn; check scoring.quality, or set model.critic: false"
             )
         critic = (cfg_train.critic_weight, scale2)
+    scored = None if critic is None else (samples_path, critic[1])  # evaluate_split's critic
     train_dl = make_loader(train_ds, cfg_train.batch_size, cfg_train.num_workers)
     test_dl = make_loader(test_ds, cfg_train.batch_size, cfg_train.num_workers)
     live = Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None)
@@ -354,25 +355,13 @@ def train(
         for epoch in bar:
             train_ds.set_epoch(epoch)
             tr = train_epoch(net, train_dl, opt, cfg_train.lambda_rot, device, critic)
-            te = evaluate_split(
-                net,
-                test_dl,
-                cfg_train.lambda_rot,
-                device,
-                None if critic is None else (samples_path, critic[1]),
-            )
+            te = evaluate_split(net, test_dl, cfg_train.lambda_rot, device, scored)
             for k, v in tr.items():
                 live.log_metric(f"train/{k}", v)
             for k, v in te.items():
                 live.log_metric(f"test/{k}", v)
             if holdout_dl is not None:
-                ho = evaluate_split(
-                    net,
-                    holdout_dl,
-                    cfg_train.lambda_rot,
-                    device,
-                    None if critic is None else (samples_path, critic[1]),
-                )
+                ho = evaluate_split(net, holdout_dl, cfg_train.lambda_rot, device, scored)
                 for k, v in ho.items():
                     live.log_metric(f"holdout/{k}", v)
             live.log_metric("lr", opt.param_groups[0]["lr"], plot=True)

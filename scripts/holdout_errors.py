@@ -64,6 +64,20 @@ def parse_run(spec: str) -> Run:
     return Run(name, folder, Path(store) if store else folder / "samples.zarr", metrics)
 
 
+def held_indices(run: Run) -> tuple[list[str], list[int]]:
+    """(the store's object ids, the ``object_index`` of each object the run held out)."""
+    from pipeline.dataset.loader import open_store
+
+    root, _ = open_store(run.store)
+    ids = [str(i) for i in root.attrs.get("object_ids", [])]
+    try:
+        return ids, [ids.index(name) for name in run.metrics["holdout_objects"]]
+    except ValueError:
+        raise MvpError(
+            f"{run.store}: lacks an object {run.name} held out; use its own store"
+        ) from None
+
+
 def sample_errors(run: Run, batch_size: int = 64) -> dict[int, tuple[str, float]]:
     """{sample index: (object id, translation error in cm)} over both splits' samples of the
     run's held-out objects."""
@@ -73,14 +87,8 @@ def sample_errors(run: Run, batch_size: int = 64) -> dict[int, tuple[str, float]
     from pipeline.inference import load_model
     from pipeline.training import predict_split
 
-    root, info = open_store(run.store)
-    ids = list(root.attrs.get("object_ids", []))
-    try:
-        held = [ids.index(name) for name in run.metrics["holdout_objects"]]
-    except ValueError:
-        raise MvpError(
-            f"{run.store}: lacks an object {run.name} held out; use its own store"
-        ) from None
+    _, info = open_store(run.store)
+    ids, held = held_indices(run)
     model = load_model(run.folder / "mvpnet.pt", trace=False)
     if (info.n_points, info.mask_size) != (model.n_points, model.mask_size):
         raise MvpError(
@@ -95,7 +103,7 @@ def sample_errors(run: Run, batch_size: int = 64) -> dict[int, tuple[str, float]
         a = read_arrays(run.store, split, ("sample_seed", "object_index"))
         err = 100 * np.linalg.norm(dt_hat - dt, axis=1)
         for s, o, e in zip(a["sample_seed"][ds.rows], a["object_index"][ds.rows], err, strict=True):
-            out[int(s)] = (str(ids[int(o)]), float(e))
+            out[int(s)] = (ids[int(o)], float(e))
     return out
 
 
@@ -103,12 +111,10 @@ def rule_errors(run: Run) -> dict[int, float]:
     """{sample index: translation error (cm)} of the world-frame centroid rule (the training
     reference ``centroid_offset``, its mean offset taken over the objects the run trained on) on
     the run's held-out samples."""
-    from pipeline.dataset.loader import SamplesDataset, open_store, read_arrays
+    from pipeline.dataset.loader import SamplesDataset, read_arrays
     from pipeline.training import reference_predictions
 
-    root, _ = open_store(run.store)
-    ids = list(root.attrs.get("object_ids", []))
-    held = [ids.index(name) for name in run.metrics["holdout_objects"]]
+    _, held = held_indices(run)
     trained = SamplesDataset(run.store, "train", shuffle=False, drop_objects=held).rows
     out: dict[int, float] = {}
     for split in ("train", "test"):

@@ -12,6 +12,9 @@ bootstrap interval: trials and, per design, seeds (:func:`seed_mean_diff`)::
         [--method optimized] [--method-a optimized]
 
 A design given one run has no seed spread in the interval; the script says so.
+``--paired-seeds``: the two designs' k-th runs share a training seed (B is A stopped earlier,
+say), so the seeds are resampled jointly and the interval is the spread of the per-seed
+differences.
 
 ``--share NAME[=FILE]`` (repeatable) also prints the share of NAME's gain over initial (the
 label's, the oracle's: methods that run no network) that each design's seed mean realises
@@ -62,6 +65,7 @@ def seed_mean_diff(
     mb: str,
     top_n: int = TOP_N,
     boot: int = 4000,
+    paired: bool = False,
 ) -> tuple[PairedDiff, np.ndarray, np.ndarray, int]:
     """SR-5 of B's method averaged over B's runs (training seeds) − A's over A's, same trials.
 
@@ -71,11 +75,19 @@ def seed_mean_diff(
     independently per design, its runs with replacement, so the spread between retrained
     networks is in it, not only the trials'.  With n runs the seed part is (n − 1) / n of the
     runs' variance, so a few seeds give a slightly narrow interval; a design with one run adds
-    none.  Returns the difference, each run's SR-5 (%) on the shared trials (A's, B's), and the
-    number of trials.
+    none.  ``paired``: A's and B's k-th runs share their training seed (B is, e.g., A's run
+    stopped earlier, the same initial weights and batches), so each resample draws one set of
+    seeds for both designs and the interval holds the spread of the per-seed differences, not of
+    each design's seeds.  Returns the difference, each run's SR-5 (%) on the shared trials (A's,
+    B's), and the number of trials.
     """
     if not a_runs or not b_runs:
         raise MvpError("each design needs at least one run (one per training seed)")
+    if paired and len(a_runs) != len(b_runs):
+        raise MvpError(
+            f"--paired-seeds: A has {len(a_runs)} runs and B {len(b_runs)}; give one run per "
+            "seed to each, in the same seed order"
+        )
     per_run: list[dict[int, int]] = []
     for runs, m in ((a_runs, ma), (b_runs, mb)):
         for run in runs:
@@ -89,7 +101,7 @@ def seed_mean_diff(
     rng = np.random.default_rng([2, len(shared), len(a_runs), len(b_runs)])
     idx = rng.integers(0, len(shared), size=(boot, len(shared)))
     pick_a = rng.integers(0, len(xa), size=(boot, len(xa)))
-    pick_b = rng.integers(0, len(xb), size=(boot, len(xb)))
+    pick_b = pick_a if paired else rng.integers(0, len(xb), size=(boot, len(xb)))
     d = _resampled_mean(xb, idx, pick_b) - _resampled_mean(xa, idx, pick_a)
     lo, hi = np.percentile(100.0 * d, [2.5, 97.5])
     diff = PairedDiff(100.0 * float(xb.mean() - xa.mean()), float(lo), float(hi))
@@ -208,6 +220,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--top-n", type=int, default=5)
     ap.add_argument("--bootstrap", type=int, default=4000)
     ap.add_argument(
+        "--paired-seeds",
+        action="store_true",
+        help="A's and B's k-th runs share a training seed (B: A's runs stopped earlier, say): "
+        "resample the seeds jointly",
+    )
+    ap.add_argument(
         "--share",
         action="append",
         default=[],
@@ -225,7 +243,12 @@ def main(argv: list[str] | None = None) -> None:
         return
     print(
         f"B ({len(b)} run(s)) {args.method} − A ({len(a)} run(s)) {ma}: difference of the seed means,"
-        " SR-5 points, 95 % two-level bootstrap (trials and seeds)"
+        " SR-5 points, 95 % two-level bootstrap (trials and seeds"
+        + (
+            ", paired by seed: each design's k-th run shares its training seed)"
+            if args.paired_seeds
+            else ")"
+        )
     )
     print("| Detector | Group | A's runs SR-5 | B's runs SR-5 | ΔSR-5 [CI] | trials |")
     print("|---|---|---|---|---|---|")
@@ -235,7 +258,7 @@ def main(argv: list[str] | None = None) -> None:
             if any(group not in r.get("per_trial", {}).get(det, {}) for r in a + b):
                 continue
             d, sa, sb, n = seed_mean_diff(
-                a, b, det, group, ma, args.method, args.top_n, args.bootstrap
+                a, b, det, group, ma, args.method, args.top_n, args.bootstrap, args.paired_seeds
             )
             runs = [" / ".join(f"{v:.1f}" for v in s) for s in (sa, sb)]
             cell = f"{d.diff:+.1f} [{d.low:+.1f}, {d.high:+.1f}]"

@@ -159,3 +159,33 @@ def test_script_gives_no_share_for_the_initial_view(initial, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "B's seed mean (1 run(s)) optimized: share of label's gain" in out
     assert "A's seed mean" not in out
+
+
+def test_paired_seeds_hold_the_per_seed_difference(initial):
+    """Seeds that move both designs alike (B = A's runs plus one grasp on some trials) widen
+    the unpaired interval over zero; paired by seed it holds only the per-seed differences."""
+    rng = np.random.default_rng(11)
+    seed_shift = (-1, 0, 1)  # the training seed moves A's and B's k-th runs together
+    a = [_run(initial, np.clip(initial + k, 0, 5)) for k in seed_shift]
+    lift = rng.random(N) < 0.3
+    b = [_run(initial, np.clip(initial + k + lift, 0, 5)) for k in seed_shift]
+    args = ("antipodal", "similar", "optimized", "optimized")
+    free, sa, sb, _ = seed_mean_diff(a, b, *args)
+    tied, sa2, sb2, _ = seed_mean_diff(a, b, *args, paired=True)
+    assert tied.diff == pytest.approx(free.diff)
+    assert np.array_equal(sa, sa2) and np.array_equal(sb, sb2)
+    assert free.low < 0 < tied.low < tied.diff < tied.high
+    assert (tied.high - tied.low) < 0.5 * (free.high - free.low)
+    with pytest.raises(MvpError, match="paired-seeds: A has 3 runs and B 2"):
+        seed_mean_diff(a, b[:2], *args, paired=True)
+
+
+def test_script_says_the_seeds_are_paired(initial, tmp_path, capsys):
+    paths = []
+    for i, run in enumerate(_design(initial, [0, 1], 12) + _design(initial, [0, 1], 13)):
+        paths.append(tmp_path / f"r{i}.json")
+        paths[-1].write_text(json.dumps(run))
+    seed_compare.main(["--a", *map(str, paths[:2]), "--b", *map(str, paths[2:]), "--paired-seeds"])
+    assert "paired by seed" in capsys.readouterr().out
+    seed_compare.main(["--a", *map(str, paths[:2]), "--b", *map(str, paths[2:])])
+    assert "paired by seed" not in capsys.readouterr().out

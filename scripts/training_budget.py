@@ -9,7 +9,10 @@ are used. For each design the script prints, per group, each seed's SR-5 and its
 from the 5-epoch run of the same seed, and the difference of the seed means with the two-level
 bootstrap of ``seed_compare.py`` (trials and seeds, unpaired: only the 2-epoch runs are their 5-epoch runs' prefix,
 which ``seed_compare.py --paired-seeds`` uses); and the
-share of the label's and the oracle's gain that each design's seed mean realises. With
+share of the label's and the oracle's gain that each design's seed mean realises; and, per
+group, how many objects read below zero (each object's SR-5 difference pooled over its trials
+and the seeds) with a two-sided sign test, to say whether a difference is broad or a few
+objects'. With
 ``--out`` it draws the figure::
 
     python scripts/training_budget.py --out reports/figures/fig_training_budget.png
@@ -22,7 +25,11 @@ from __future__ import annotations
 
 import json
 import sys
+from collections import defaultdict
 from pathlib import Path
+
+import numpy as np
+from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -63,6 +70,35 @@ def _read(rel: str, root: Path) -> dict:
         raise MvpError(f"{rel}: missing; it is a committed metrics file") from None
 
 
+def by_object(a_runs: list[dict], b_runs: list[dict], group: str) -> tuple[int, int, int, float]:
+    """(objects whose mean SR-5 difference B − A is below zero, above zero, all objects, the
+    two-sided sign test's p over the objects that are not level): each object's trials pooled
+    over the seeds, the k-th runs paired (the same seed), on the trials every run ran."""
+
+    def rows(run: dict) -> dict[int, tuple[str, int]]:
+        t = run["per_trial"][DETECTOR][group]
+        return {
+            k: (o, c)
+            for k, o, c in zip(t["trial"], t["object"], t["c5"]["optimized"], strict=True)
+            if c is not None
+        }
+
+    ra, rb = [rows(r) for r in a_runs], [rows(r) for r in b_runs]
+    shared = set.intersection(*(set(r) for r in ra + rb))
+    diffs: dict[str, list[int]] = defaultdict(list)
+    for a, b in zip(ra, rb, strict=True):
+        for k in sorted(shared):
+            if a[k][0] != b[k][0]:
+                raise MvpError(
+                    f"trial {k} of {group}: object {b[k][0]} in one run, {a[k][0]} in another"
+                )
+            diffs[a[k][0]].append(b[k][1] - a[k][1])
+    means = np.array([np.mean(v) for v in diffs.values()])
+    below, above = int((means < 0).sum()), int((means > 0).sum())
+    p = float(stats.binomtest(below, below + above).pvalue) if below + above else 1.0
+    return below, above, len(means), p
+
+
 def load(root: Path = ROOT, boot: int = 4000) -> dict:
     """{"diff": {design: {group: (PairedDiff, base SR-5 per seed, SR-5 per seed, seeds, trials)}},
     "share": {design: {group: {ref: PairedDiff | None}}}} for every design, the default included
@@ -90,6 +126,9 @@ def load(root: Path = ROOT, boot: int = 4000) -> dict:
             d, sa, sb, n = seed_mean_diff(a, [by[s] for s in seeds], DETECTOR, g, "optimized",
                                           "optimized", boot=boot)  # fmt: skip
             out["diff"][e][g] = (d, sa, sb, seeds, n)
+            out.setdefault("objects", {}).setdefault(e, {})[g] = by_object(
+                a, [by[s] for s in seeds], g
+            )
     return out
 
 
@@ -116,6 +155,11 @@ def table(f: dict) -> str:
     for e in f["share"]:
         for g, sh in f["share"][e].items():
             out.append(f"| {e} | {g} | {_ci(sh['label'], '.0f')} | {_ci(sh['oracle'], '.0f')} |")
+    out += ["", "| design | group | objects below / above the default (seeds pooled) | sign test p |",
+            "|---|---|---|---|"]  # fmt: skip
+    for e, by in f["objects"].items():
+        for g, (below, above, n, p) in by.items():
+            out.append(f"| {e} | {g} | {below} / {above} of {n} | {p:.3f} |")
     return "\n".join(out)
 
 

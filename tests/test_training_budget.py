@@ -68,6 +68,33 @@ def test_the_committed_runs_give_the_docs_figures(figures):
     assert "-2.9 / +0.1 / -1.4 / -3.5 | -1.9 [-3.8, -0.1] |" in text  # 11k for 3, novel
     assert "| 8 epochs | similar | 82 [70, 97] | 81 [67, 97] |" in text
     assert "| 5 epochs (the default) | similar | 71 [57, 87] | 70 [55, 88] |" in text
+    assert "| 8 epochs | similar | 23 / 40 of 65 | 0.043 |" in text  # broad: most objects gain
+    assert "| 8 epochs | novel | 13 / 5 of 18 | 0.096 |" in text
+
+
+def _run(objects: list[str], c5: list[int | None]) -> dict:
+    t = {"trial": list(range(len(c5))), "object": objects, "c5": {"optimized": c5}}
+    return {"per_trial": {"antipodal": {"similar": t}}}
+
+
+def test_by_object_counts_objects_and_pairs_the_seeds():
+    objs = ["a", "a", "b", "b", "c", "c"]
+    a = [_run(objs, [3, 3, 2, 2, 4, 4]), _run(objs, [1, 1, 1, 1, 1, 1])]
+    # seed 0: a loses 2, b gains 1, c level; seed 1: a gains 1 -> a's pooled mean is below zero
+    b = [_run(objs, [1, 3, 3, 2, 4, 4]), _run(objs, [2, 1, 1, 1, 1, 1])]
+    below, above, n, p = training_budget.by_object(a, b, "similar")
+    assert (below, above, n) == (1, 1, 3)
+    assert p == pytest.approx(1.0)  # one below, one above, c level: nothing to say
+    b[1] = _run(objs[:5] + ["x"], [2, 1, 1, 1, 1, 1])
+    with pytest.raises(MvpError, match="trial 5 of similar: object x"):
+        training_budget.by_object(a, b, "similar")
+
+
+def test_by_object_uses_the_trials_every_run_ran():
+    objs = ["a"] * 4
+    a = [_run(objs, [2, 2, 2, 2]), _run(objs[:2], [2, 2])]
+    b = [_run(objs, [2, 2, 0, 0]), _run(objs[:2], [2, 2])]  # the loss is on trials 2-3 only
+    assert training_budget.by_object(a, b, "similar")[0] == 0
 
 
 def test_a_missing_run_is_named(tmp_path):

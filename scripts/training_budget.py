@@ -101,11 +101,11 @@ def by_object(a_runs: list[dict], b_runs: list[dict], group: str) -> tuple[int, 
 
 def load(root: Path = ROOT, boot: int = 4000) -> dict:
     """{"diff": {design: {group: (PairedDiff, base SR-5 per seed, SR-5 per seed, seeds, trials)}},
-    "share": {design: {group: {ref: PairedDiff | None}}}} for every design, the default included
-    in the shares."""
+    "share": {design: {group: {ref: PairedDiff | None}}}, "objects": {design: {group:
+    by_object(...)}}} for every design, the default included in the shares only."""
     runs = {e: {s: _read(p, root) for s, p in by.items()} for e, by in RUNS.items()}
     refs = {k: _read(p, root) for k, p in SHARES.items()}
-    out: dict = {"diff": {}, "share": {}}
+    out: dict = {"diff": {}, "share": {}, "objects": {}}
     for e, by in runs.items():
         seeds = sorted(by)
         out["share"][e] = {
@@ -121,14 +121,12 @@ def load(root: Path = ROOT, boot: int = 4000) -> dict:
         if not set(seeds) <= set(runs[BASE]):
             raise MvpError(f"{e}: seeds {seeds}, but the default's runs have {sorted(runs[BASE])}")
         a = [runs[BASE][s] for s in seeds]  # the default retrained with the same seeds
-        out["diff"][e] = {}
+        b = [by[s] for s in seeds]
+        out["diff"][e], out["objects"][e] = {}, {}
         for g in GROUPS:
-            d, sa, sb, n = seed_mean_diff(a, [by[s] for s in seeds], DETECTOR, g, "optimized",
-                                          "optimized", boot=boot)  # fmt: skip
+            d, sa, sb, n = seed_mean_diff(a, b, DETECTOR, g, "optimized", "optimized", boot=boot)
             out["diff"][e][g] = (d, sa, sb, seeds, n)
-            out.setdefault("objects", {}).setdefault(e, {})[g] = by_object(
-                a, [by[s] for s in seeds], g
-            )
+            out["objects"][e][g] = by_object(a, b, g)
     return out
 
 

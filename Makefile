@@ -53,7 +53,7 @@ ablations-evaluate: $(STAMP)  ## the ablations as dvc experiments on the evaluat
 # plots/results/ (RESULTS_ARGS: e.g. --params profiles/... or --trials N)
 RESULTS_ARGS ?=
 
-results: $(CGN_STAMP)  ## the README's headline tables (400 trials per group: 37 min on an idle AVX2 EPYC, session 31)
+results: $(CGN_STAMP)  ## the README's headline tables (400 trials per group: 29 min on an AVX-512 EPYC, session 49; 37 min on the AVX2 kind)
 	mvp results --checkpoint models/mvpnet.pt --optima data/optima.json --samples data/samples.zarr --metrics metrics/results.json --report reports/results.md --plots plots/results $(RESULTS_ARGS)
 
 # `make results`' network retrained with each of SEEDS (train.seed; the same samples) and run on

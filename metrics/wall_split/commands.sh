@@ -29,3 +29,6 @@ python scripts/wall_split.py metrics/view_gaps/default_label.json $W/admissible2
     --hybrid gated_admissible=label_admissible:optimized --hybrid gated_nearest=label_nearest:optimized \
     --pairs label_admissible-optimized,gated_admissible-optimized --params $RP \
     --json $W/admissible2000_split.json --markdown $W/admissible2000_split.md
+# the TSDF detector (never used for the labels), trials 0-1999 of session 39 (no oracle in that run)
+python scripts/wall_split.py metrics/tsdf2000/joined.json --methods optimized,heuristic --share heuristic \
+    --detector tsdf --params metrics/tsdf2000/params.yaml --json $W/tsdf2000.json --markdown $W/tsdf2000.md

@@ -86,6 +86,9 @@ def join_runs(
         if "initial" not in t["c5"]:
             raise MvpError(f"{name}: no initial outcomes for {det}/{group}; every run needs them")
         tables.append((name, t, {k: i for i, k in enumerate(t["trial"])}))
+    for _, name, run in aliases:
+        if "optimized" not in run["per_trial"][det][group]["c5"]:
+            raise MvpError(f"--as {name}: that run has no optimized outcomes for {det}/{group}")
     trials = [k for k in tables[0][1]["trial"] if all(k in at for _, _, at in tables[1:])]
     if not trials:
         raise MvpError(f"{det}/{group}: the runs share no trial (same params, overlapping trials?)")
@@ -106,18 +109,17 @@ def join_runs(
         "c1": {},
         "c5": {},
     }
-    sources = [(t, at, list(t["c5"])) for _, t, at in tables[: len(runs)]]
+    # (table, its trial index, [(its method, the joined name)]): runs first, then the aliases
+    sources = [(t, at, [(m, m) for m in t["c5"]]) for _, t, at in tables[: len(runs)]]
     sources += [
-        (t, at, [("optimized", n)])
-        for (n, _, _), (_, t, at) in zip(aliases, tables[len(runs) :], strict=True)
+        (t, at, [("optimized", name)])
+        for (name, _, _), (_, t, at) in zip(aliases, tables[len(runs) :], strict=True)
     ]
-    for t, at, methods in sources:
-        for m in methods:
-            src, dst = m if isinstance(m, tuple) else (m, m)
-            if dst in out["c5"] or src not in t["c5"]:
-                continue
-            for c in ("c1", "c5"):
-                out[c][dst] = [t[c][src][at[k]] for k in trials]
+    for t, at, names in sources:
+        for src, dst in names:
+            if dst not in out["c5"]:  # the first run that has a method gives it
+                for c in ("c1", "c5"):
+                    out[c][dst] = [t[c][src][at[k]] for k in trials]
     return out
 
 

@@ -181,6 +181,9 @@ def test_aliases_pieces_and_the_command_line(params_file, tmp_path, capsys):
     tampered["per_trial"]["antipodal"]["similar"]["c5"]["initial"][3] = 5
     with pytest.raises(MvpError, match="similar trial 3: a and b differ"):
         wall_split.join_runs([("a", other), ("b", tampered)], [], "antipodal", "similar")
+    with pytest.raises(MvpError, match="--as x.json: that run has no optimized outcomes"):
+        label_only = _run(draws, ["initial", "label"], range(N), _label_outcome)
+        wall_split.join_runs([("a", other)], [("x", "x.json", label_only)], "antipodal", "similar")
     swapped = json.loads(files["first"].read_text())
     swapped["per_trial"]["antipodal"]["similar"]["object"][0] = "nobody"
     joined = wall_split.join_runs([("s", swapped)], [], "antipodal", "similar")

@@ -32,3 +32,7 @@ python scripts/wall_split.py metrics/view_gaps/default_label.json $W/admissible2
 # the TSDF detector (never used for the labels), trials 0-1999 of session 39 (no oracle in that run)
 python scripts/wall_split.py metrics/tsdf2000/joined.json --methods optimized,heuristic --share heuristic \
     --detector tsdf --params metrics/tsdf2000/params.yaml --json $W/tsdf2000.json --markdown $W/tsdf2000.md
+# the upper ceiling on 6600 trials: the oracle's own choice at the wall poses, MVPNet elsewhere
+python scripts/wall_split.py $P/run2000/results.json+$P/continued/results_2000-4299.json+$P/continued/results_4300-6599.json \
+    --methods optimized,oracle --share oracle --hybrid gated_oracle=oracle:optimized --pairs gated_oracle-optimized \
+    --params $RP --json $W/oracle6600_gated.json --markdown $W/oracle6600_gated.md

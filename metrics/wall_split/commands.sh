@@ -36,3 +36,14 @@ python scripts/wall_split.py metrics/tsdf2000/joined.json --methods optimized,he
 python scripts/wall_split.py $P/run2000/results.json+$P/continued/results_2000-4299.json+$P/continued/results_4300-6599.json \
     --methods optimized,oracle --share oracle --hybrid gated_oracle=oracle:optimized --pairs gated_oracle-optimized \
     --params $RP --json $W/oracle6600_gated.json --markdown $W/oracle6600_gated.md
+# trials 2000-6599 of the re-ranked labels (session 49, 1436 s; its initial and label outcomes equal
+# sessions 37's runs on the trials they share; admissible2000-6599.json is its metrics trimmed):
+#   mvp results --params metrics/share_trials/run2000/params.yaml --first-trial 2000 --trials 4600 \
+#     --cgn-trials 0 --methods initial,label,label_admissible,label_nearest --checkpoint models/mvpnet.pt \
+#     --optima data/optima.json --samples data/samples.zarr --metrics admissible2000-6599.json
+# and the privileged ceiling on all 6600 trials
+python scripts/wall_split.py $P/run2000/results.json+$P/continued/results_2000-4299.json+$P/continued/results_4300-6599.json \
+    $W/admissible2000.json+$W/admissible2000-6599.json --methods optimized,label,label_admissible,oracle --share oracle \
+    --hybrid gated_admissible=label_admissible:optimized --hybrid gated_oracle=oracle:optimized \
+    --pairs label_admissible-optimized,gated_admissible-optimized --params $RP \
+    --json $W/admissible6600_split.json --markdown $W/admissible6600_split.md

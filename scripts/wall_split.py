@@ -71,8 +71,8 @@ def _load(spec: str) -> dict:
 def join_runs(
     runs: Sequence[tuple[str, dict]], aliases: Sequence[tuple[str, str, dict]], det: str, group: str
 ) -> dict[str, Any]:
-    """The trials every run holds for ``group`` under detector ``det``: {"trial": (n,),
-    "object": [id], "c1"/"c5": {method: (n,) array, None where it did not apply}}.
+    """The trials every run holds for ``group`` under detector ``det``: {"trial": (n,) array,
+    "object": [id], "c1"/"c5": {method: [count per trial, None where it did not apply]}}.
 
     ``runs`` are (name, metrics); ``aliases`` (NAME, file name, metrics) add a run's
     ``optimized`` as method NAME.  MvpError when a run lacks the detector or group, or two runs

@@ -78,7 +78,8 @@ samples:
   max_draws: 20
   label: eq1              # eq1: canonical optimum + Eq. 1 (paper) | eq1_admissible / eq1_nearest: the best / nearest ranked view admissible at the pose | yaw: the optimum of the nearest render.yaws_deg bin | world: kept fixed in the world
                           # | scene: the best of scene_views views scored in the sample's own scene (docs/scene_labels.md)
-  wall_share: 0.0         # with label eq1_admissible / eq1_nearest: the share of samples drawn at wall poses, where Eq. 1 turns the optimum out of the region (about 18 % as drawn; raise max_draws with it)
+  wall_share: 0.0         # with label eq1_admissible / eq1_nearest or keep_walls: the share of samples drawn at wall poses, where Eq. 1 turns the optimum out of the region (about 18 % as drawn; 1 = only those; raise max_draws with it)
+  keep_walls: false       # with label eq1 / yaw / world: keep a draw whose label leaves the region, label and all (a routed checkpoint's primary, docs/wall_policy.md)
   scene_views: 16         # candidate views per sample for label: scene (the oracle's count in make results)
   scene_scores: false     # also store each sample's scene_views candidates and their scores in its own scene: a model.critic's targets (docs/critic.md)
 model:

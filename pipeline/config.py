@@ -235,11 +235,19 @@ class SamplesConfig(_Section):
     wall_share: float = Field(
         0.0,
         ge=0,
-        lt=1,
-        description="with samples.label eq1_admissible or eq1_nearest: the share of samples drawn "
-        "at wall poses, where Eq. 1 carries the optimum out of the admissible region (about 18 % "
-        "of free draws); 0 = as drawn. Raise samples.max_draws with it: a wall pose takes about "
-        "5.5 draws (docs/admissible_labels.md)",
+        le=1,
+        description="with samples.label eq1_admissible or eq1_nearest, or samples.keep_walls: the "
+        "share of samples drawn at wall poses, where Eq. 1 carries the optimum out of the "
+        "admissible region (about 18 % of free draws); 0 = as drawn, 1 = only wall poses (a wall "
+        "policy's store, docs/wall_policy.md). Raise samples.max_draws with it: a wall pose takes "
+        "about 5.5 draws (docs/admissible_labels.md)",
+    )
+    keep_walls: bool = Field(
+        False,
+        description="with samples.label eq1, yaw or world: keep a draw whose Eq. 1 label leaves "
+        "the admissible region, with that label, instead of redrawing it, so the network learns "
+        "Eq. 1's smooth function at the wall poses too and its raw prediction leaving the region "
+        "tells a routed checkpoint to ask its wall network (mvp route, docs/wall_policy.md)",
     )
     scene_views: int = Field(
         16,
@@ -259,11 +267,18 @@ class SamplesConfig(_Section):
         _check_range("samples.position_jitter_m", self.position_jitter_m)
         _check_range("samples.scale_range", self.scale_range, lo=0.1)
         _check_range("samples.light_intensity", self.light_intensity, lo=0.0)
-        if self.wall_share > 0 and self.label not in ("eq1_admissible", "eq1_nearest"):
+        reranked = self.label in ("eq1_admissible", "eq1_nearest")
+        if self.keep_walls and self.label not in ("eq1", "yaw", "world"):
+            raise ValueError(
+                f"samples.keep_walls: true needs samples.label eq1, yaw or world (samples.label: "
+                f"{self.label} never labels a view outside the region); set samples.keep_walls: "
+                "false"
+            )
+        if self.wall_share > 0 and not (reranked or self.keep_walls):
             raise ValueError(
                 f"samples.wall_share: {self.wall_share} needs samples.label eq1_admissible or "
-                f"eq1_nearest (samples.label: {self.label} has no label at a wall pose); set "
-                "samples.wall_share: 0"
+                f"eq1_nearest, or samples.keep_walls: true (samples.label: {self.label} has no "
+                "label at a wall pose); set samples.wall_share: 0"
             )
         c = self.chunk_size
         if c is not None and (c > self.shard_size or self.shard_size % c):

@@ -7,6 +7,7 @@ calls the same :func:`preprocess_observation` without dropout.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import warnings
@@ -163,6 +164,13 @@ class LoadedModel:
     mask_size: int
     params_hash: str
     decision: Callable[..., tuple[torch.Tensor, torch.Tensor]] | None = None
+    #: a routed checkpoint's wall network (``mvp route``, docs/wall_policy.md): the relook asks
+    #: it wherever this (the primary) network's raw prediction leaves the admissible region for
+    #: one of the reasons in ``route_on`` (:data:`ROUTE_REASONS`)
+    wall: LoadedModel | None = None
+    route_on: tuple[str, ...] = ()
+    #: the network whose raw prediction makes that test instead of the primary's (``--test``)
+    route_test: LoadedModel | None = None
 
 
 def checkpoint_payload(
@@ -249,12 +257,86 @@ def ensemble_payload(paths: Sequence[Path | str]) -> dict[str, Any]:
     }
 
 
+def _weights_digest(ck: dict[str, Any]) -> str:
+    """sha256 of a checkpoint's weights (each member's, in order, for an ensemble)."""
+    h = hashlib.sha256()
+    for sub in ck.get("members") or [ck]:
+        for name, t in sorted(sub["state_dict"].items()):
+            h.update(name.encode())
+            h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+#: the reasons a routed checkpoint hands over on by default: the only ones by which a wall pose's
+#: label leaves the region (yaw turns the optimum about the vertical through the object, which
+#: keeps its elevation and distance; docs/wall_policy.md)
+WALL_REASONS = ("azimuth", "sight_line")
+#: pipeline.evaluation.relook.CLAMP_REASONS, which this module cannot import (tests/test_wall_policy.py)
+ROUTE_REASONS = ("non_finite", "azimuth", "elevation", "distance", "sight_line")
+
+
+def routed_payload(
+    primary: Path | str,
+    wall: Path | str,
+    on: Sequence[str] = WALL_REASONS,
+    test: Path | str | None = None,
+) -> dict[str, Any]:
+    """One checkpoint of a primary network and a wall network (docs/wall_policy.md): the relook
+    runs the primary and, wherever its raw prediction leaves the admissible region for one of
+    the reasons ``on``, answers with the wall network's prediction instead.  With ``test``, a
+    third network's raw prediction makes that test and the primary answers wherever it passes
+    (the primary then need not learn the wall poses).  All must share the model config and input
+    sizes (one preprocessed observation feeds them) and differ in their weights; any may be an
+    ensemble, none a routed checkpoint itself."""
+    on = tuple(dict.fromkeys(on))
+    bad = [r for r in on if r not in ROUTE_REASONS]
+    if bad or not on:
+        raise MvpError(
+            f"route: --on {','.join(on)!r}: name one or more of {', '.join(ROUTE_REASONS)}"
+        )
+    paths = [Path(primary), Path(wall)] + ([] if test is None else [Path(test)])
+    cks = [_read_checkpoint(p) for p in paths]
+    for p, ck in zip(paths, cks, strict=True):
+        if "routed" in ck:
+            raise MvpError(f"{p}: already a routed checkpoint; route plain checkpoints")
+    for p, ck in zip(paths[1:], cks[1:], strict=True):
+        for key in ("model_config", "n_points", "mask_size"):
+            if ck[key] != cks[0][key]:
+                raise MvpError(
+                    f"{p}: its {key} {ck[key]!r} differs from {paths[0]}'s {cks[0][key]!r}; a "
+                    "routed checkpoint's networks share one model config and input size"
+                )
+    # params_hash covers the model and train configs, not the samples: the networks usually
+    # share it (one recipe, several stores), so their weights tell them apart
+    digests = [_weights_digest(ck) for ck in cks]
+    for i in range(1, len(paths)):
+        for j in range(i):
+            if digests[i] == digests[j]:
+                raise MvpError(
+                    f"{paths[i]}: the same weights as {paths[j]}, so it is the same network; "
+                    "train the wall network on a wall-pose store (docs/wall_policy.md)"
+                )
+    pairs = zip(cks, digests, strict=True)
+    blob = "routed:" + ",".join(f"{ck['params_hash']}:{d}" for ck, d in pairs) + ":" + ",".join(on)
+    routed: dict[str, Any] = {"primary": cks[0], "wall": cks[1], "on": list(on)}
+    if test is not None:
+        routed["test"] = cks[2]
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "routed": routed,
+        "model_config": cks[0]["model_config"],
+        "n_points": int(cks[0]["n_points"]),
+        "mask_size": int(cks[0]["mask_size"]),
+        "params_hash": hashlib.sha256(blob.encode()).hexdigest(),
+    }
+
+
 def load_model(
     checkpoint: Path | str, expected_cfg: ModelConfig | None = None, trace: bool = True
 ) -> LoadedModel:
-    """Load ``models/mvpnet.pt`` (one network, or an ensemble from ``mvp ensemble``); with
-    ``expected_cfg``, refuse a checkpoint of another config.  ``trace``: also trace the network
-    for batch-1 decisions (:func:`trace_for_decisions`)."""
+    """Load ``models/mvpnet.pt`` (one network, an ensemble from ``mvp ensemble`` or a routed
+    pair from ``mvp route``); with ``expected_cfg``, refuse a checkpoint of another config.
+    ``trace``: also trace the network for batch-1 decisions (:func:`trace_for_decisions`)."""
     path = Path(checkpoint)
     ck = _read_checkpoint(path)
     cfg = ModelConfig.model_validate(ck["model_config"])
@@ -269,6 +351,24 @@ def load_model(
             f"{path}: trained with another model config ({'; '.join(diff)}); retrain with "
             "`dvc repro train` or use the params that made it"
         )
+    if "routed" in ck:  # the primary's fields, its wall network beside them
+        primary = _loaded(path, ck["routed"]["primary"], cfg, trace)
+        wall = _loaded(path, ck["routed"]["wall"], cfg, trace)
+        test = ck["routed"].get("test")
+        # written before --on existed (session 50's first runs): on every reason
+        on = tuple(ck["routed"].get("on", ROUTE_REASONS))
+        return dataclasses.replace(
+            primary,
+            params_hash=str(ck["params_hash"]),
+            wall=wall,
+            route_on=on,
+            route_test=None if test is None else _loaded(path, test, cfg, trace),
+        )
+    return _loaded(path, ck, cfg, trace)
+
+
+def _loaded(path: Path, ck: dict[str, Any], cfg: ModelConfig, trace: bool) -> LoadedModel:
+    """One network's or an ensemble's checkpoint dict ``ck`` as a :class:`LoadedModel`."""
     if "members" in ck:
         from pipeline.model.ensemble import Ensemble
 
@@ -378,13 +478,30 @@ def predict(
     points: np.ndarray,
     cam_q: np.ndarray | None = None,
     obj_rel: np.ndarray | None = None,
+    member: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Preprocessed inputs (mask (M, M), points (P, 3) camera frame) -> Δt (3,) m, Δq (4,) w>=0,
-    both in the camera frame.  ``cam_q`` (4,): the camera's world orientation w-x-y-z, which a
+    both in the camera frame.  ``member``: with a routed checkpoint (``model.wall``), the network
+    that runs: ``primary``, ``wall`` or ``test``; which one answers depends on the admissible
+    region (:func:`pipeline.evaluation.relook.predict_relook`), so it must be named.  ``cam_q`` (4,): the camera's world orientation w-x-y-z, which a
     checkpoint whose ``model.input_frame`` is not ``camera`` needs (ignored otherwise).
     ``obj_rel`` (9,): the object's true pose in the camera frame
     (:func:`pipeline.geometry.object_in_camera`), which only the privileged ceiling
     (``model.privileged_pose``) needs."""
+    if model.wall is not None:
+        members = {
+            "primary": dataclasses.replace(model, wall=None, route_test=None),
+            "wall": model.wall,
+            "test": model.route_test,
+        }
+        if members.get(member or "") is None:
+            raise MvpError(
+                "predict: this is a routed checkpoint (mvp route): its wall network answers "
+                "where a prediction leaves the admissible region, which only the evaluation "
+                "knows (mvp evaluate / mvp results); name member='primary', 'wall'"
+                + (" or 'test'" if model.route_test is not None else "")
+            )
+        model = members[member]
     m, p, q, rel = decision_inputs(model, mask, points, cam_q, obj_rel)
     dt, dq = forward_one(model.decision or model.net, m, p, q, rel)
     dq = geometry.canonical_quat(dq[0].double().numpy())

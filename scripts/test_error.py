@@ -28,6 +28,11 @@ def test_errors(samples: Path, checkpoint: Path, batch_size: int = 32) -> dict[s
     from pipeline.training import pose_errors, predict_split
 
     model = load_model(checkpoint, trace=False)
+    if model.wall is not None:
+        raise MvpError(
+            f"{checkpoint}: a routed checkpoint (mvp route), whose choice needs the admissible "
+            "region; measure its primary and wall checkpoints one by one"
+        )
     ds = SamplesDataset(samples, "test", shuffle=False)
     info = ds.info
     if (info.n_points, info.mask_size) != (model.n_points, model.mask_size):

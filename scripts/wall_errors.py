@@ -10,7 +10,11 @@ so networks trained on different labels can be compared there on the same sample
     python scripts/wall_errors.py --params params.yaml [--optima data/optima.json] \\
         --run default=models/mvpnet.pt@data/samples.zarr --run wall=m.pt@wall.zarr
 
-The store's labels are the ones judged, whatever labels the network was trained on.
+The store's labels are the ones judged, whatever labels the network was trained on. Each row
+also counts, at the wall poses and elsewhere, the test samples whose predicted camera position
+leaves the admissible region around the object, for any reason and (in brackets) by azimuth or
+sight line: where a routed checkpoint deciding with this network on every reason, or on `mvp
+route`'s default, would ask its wall network (docs/wall_policy.md).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.config import load_params  # noqa: E402
 from pipeline.dataset.samples import at_wall  # noqa: E402
 from pipeline.errors import MvpError  # noqa: E402
+from pipeline.inference import WALL_REASONS  # noqa: E402
 from pipeline.sim.layout import Layout  # noqa: E402
 
 
@@ -49,14 +54,45 @@ def wall_mask(params, optima: dict, store: Path) -> np.ndarray:
 
 def test_errors(checkpoint: Path, store: Path) -> np.ndarray:
     """(N,) translation errors (m) of the checkpoint over the store's test split, stored order."""
+    return test_predictions(checkpoint, store)[0]
+
+
+def test_predictions(checkpoint: Path, store: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The checkpoint over the store's test split, stored order: (N,) translation errors (m) and
+    (N, 3) predicted camera positions in the world (Eq. 2 inverted from each sample's camera)."""
+    import zarr
+
     from pipeline.dataset.loader import SamplesDataset, make_loader
+    from pipeline.geometry import quat_to_matrix
     from pipeline.inference import load_model
     from pipeline.training import predict_split
 
     lm = load_model(checkpoint, trace=False)
+    if lm.wall is not None:
+        raise MvpError(
+            f"{checkpoint}: a routed checkpoint (mvp route), whose choice needs the admissible "
+            "region; pass its primary and wall checkpoints as two --run"
+        )
     loader = make_loader(SamplesDataset(store, "test", shuffle=False), 64)
     dt_hat, _, dt, _ = predict_split(lm.net, loader, "cpu")
-    return np.linalg.norm(dt_hat - dt, axis=-1)
+    cams = np.asarray(zarr.open_group(str(store), mode="r")["test"]["cam_pose"][:], np.float64)
+    pos = np.stack([c[:3] + quat_to_matrix(c[3:]) @ d for c, d in zip(cams, dt_hat, strict=True)])
+    return np.linalg.norm(dt_hat - dt, axis=-1), pos
+
+
+def leave_reasons(params, store: Path, pos: np.ndarray) -> list[str | None]:
+    """Why each predicted position ``pos`` (world) is not admissible around its test sample's
+    object (its true centre; the evaluation tests around the centre it estimates), None where it
+    is: the first failing of ``pipeline.evaluation.relook.CLAMP_REASONS``.  A routed checkpoint
+    with this network deciding (docs/wall_policy.md) asks its wall network where the reason is
+    one of its ``--on`` reasons."""
+    import zarr
+
+    from pipeline.evaluation.relook import clamp_reason
+
+    poses = np.asarray(zarr.open_group(str(store), mode="r")["test"]["obj_pose"][:], np.float64)
+    lay = Layout.from_config(params.scene)
+    return [clamp_reason(p, o[:3], params.views, lay) for p, o in zip(pos, poses, strict=True)]
 
 
 def paired_difference(
@@ -110,7 +146,11 @@ def main(argv: list[str] | None = None) -> int:
                 raise MvpError(f"{ck}: no checkpoint; train one with `mvp train`")
         rows, errs, walls = [], {}, {}
         for name, ck, store in runs:
-            err = 100 * test_errors(ck, store)
+            err, pos = test_predictions(ck, store)
+            err = 100 * err
+            why = leave_reasons(params, store, pos)
+            leaves = np.array([r is not None for r in why])
+            by_wall = np.array([r in WALL_REASONS for r in why])
             if str(store) not in walls:  # a store's poses are the same for every run on it
                 walls[str(store)] = wall_mask(params, optima, store)
             wall = walls[str(store)]
@@ -120,6 +160,10 @@ def main(argv: list[str] | None = None) -> int:
                 row[f"n_{key}"] = int(m.sum())
                 row[f"{key}_cm"] = float(err[m].mean()) if m.any() else None
                 row[f"{key}_median_cm"] = float(np.median(err[m])) if m.any() else None
+                # the predicted view leaves the region: where a routed primary hands over (on
+                # any reason, and on mvp route's default, the wall poses' own two)
+                row[f"{key}_leaves"] = int(leaves[m].sum())
+                row[f"{key}_leaves_wall_reasons"] = int(by_wall[m].sum())
             rows.append(row)
         paired = []
         for pa, pb in pairs:
@@ -138,9 +182,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(
-        "| run | test samples | all (cm) | wall poses: n, mean (median) | elsewhere: n, mean (median) |"
+        "| run | test samples | all (cm) | wall poses: n, mean (median) | elsewhere: n, mean (median) "
+        "| prediction leaves the region (by azimuth or sight line): at the walls, elsewhere |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
 
     def cell(r: dict, key: str) -> str:
         if r[f"{key}_cm"] is None:
@@ -150,7 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(
             f"| {r['run']} | {r['samples']} ({r['n']}) | {r['all_cm']:.2f} | "
-            f"{cell(r, 'wall')} | {cell(r, 'elsewhere')} |"
+            f"{cell(r, 'wall')} | {cell(r, 'elsewhere')} | "
+            f"{r['wall_leaves']} ({r['wall_leaves_wall_reasons']}) of {r['n_wall']}, "
+            f"{r['elsewhere_leaves']} ({r['elsewhere_leaves_wall_reasons']}) of {r['n_elsewhere']} |"
         )
     for p in paired:
         print(

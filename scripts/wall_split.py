@@ -180,6 +180,25 @@ def wall_mask(
     return wall, moved
 
 
+def routed_counts(
+    aliases: Sequence[tuple[str, str, dict]], joined: dict, wall: np.ndarray, group: str
+) -> dict[str, dict[str, int]]:
+    """For each ``--as`` run of a routed checkpoint (its ``per_trial_view`` has ``routed``,
+    docs/wall_policy.md): {NAME: {"wall", "elsewhere"}}, the joined trials of each kind where its
+    wall network answered.  A run's routing is known only on the trials it recorded."""
+    out: dict[str, dict[str, int]] = {}
+    for name, _, run in aliases:
+        rec = run.get("per_trial_view", {}).get(group, {})
+        if "routed" not in rec:
+            continue
+        at = {k: i for i, k in enumerate(rec["trial"])}
+        if any(int(k) not in at for k in joined["trial"]):
+            continue  # a joined continuation without its record
+        flags = np.array([bool(rec["routed"][at[int(k)]]) for k in joined["trial"]])
+        out[name] = {"wall": int((flags & wall).sum()), "elsewhere": int((flags & ~wall).sum())}
+    return out
+
+
 def add_hybrid(joined: dict, wall: np.ndarray, name: str, at_walls: str, elsewhere: str) -> None:
     """Method ``name`` in ``joined``: ``at_walls``'s outcomes at the wall poses, ``elsewhere``'s at
     the rest.  A privileged policy when either needs the object's true pose to know which (no
@@ -290,6 +309,13 @@ def markdown(res: dict, methods: Sequence[str], shares: Sequence[str], det: str)
                 f"\n{g}: the label relook left Eq. 1's position at {per['label_moved']['wall']} "
                 f"wall poses and {per['label_moved']['elsewhere']} others "
                 f"({n_wall} wall poses among the joined trials)"
+            )
+        for name, c in per.get("routed", {}).items():
+            n_wall = per["splits"]["wall"]["trials"]
+            n_else = per["splits"]["elsewhere"]["trials"]
+            lines.append(
+                f"\n{g}: {name}'s wall network answered at {c['wall']} of {n_wall} wall poses "
+                f"and {c['elsewhere']} of {n_else} others"
             )
     return "\n".join(lines) + "\n"
 
@@ -416,6 +442,9 @@ def main(argv: list[str] | None = None) -> int:
                 "splits": split_table(joined, wall, methods, shares, a.bootstrap, pairs),
                 "label_moved": moved,
             }
+            routed = routed_counts(aliases, joined, wall, g)
+            if routed:  # only with a routed checkpoint's run: older tables stay as they were
+                res["groups"][g]["routed"] = routed
         if not res["groups"]:
             raise MvpError(f"no run has per_trial counts for the {a.detector} detector")
     except MvpError as e:

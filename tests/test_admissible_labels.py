@@ -235,6 +235,21 @@ def _wall_errors_split_the_test_error(tmp_path, params_path, params, want, optim
     loader = make_loader(SamplesDataset(store, "test", shuffle=False), 8)
     want_cm = evaluate_split(lm.net, loader, 0.1, "cpu")["trans_err_cm"]
     assert row["all_cm"] == pytest.approx(want_cm, rel=1e-6)  # metrics/train.json's measure
+    for key in ("wall", "elsewhere"):  # counts of predictions leaving the region
+        assert 0 <= row[f"{key}_leaves_wall_reasons"] <= row[f"{key}_leaves"] <= row[f"n_{key}"]
+    # a network that always looks from 5 m away leaves the region at every test sample
+    far = build_model(params.model).eval()
+    with torch.no_grad():
+        far.head.net[-1].weight.zero_()
+        far.head.net[-1].bias[:3] = torch.tensor([0.0, 0.0, 5.0])
+    torch.save({**payload, "state_dict": far.state_dict()}, tmp_path / "far.pt")
+    assert we.main([*argv, "--run", f"far={tmp_path / 'far.pt'}@{store}", "--json", str(out)]) == 0
+    (rf,) = json.loads(out.read_text())["rows"]
+    assert (rf["wall_leaves"], rf["elsewhere_leaves"]) == (rf["n_wall"], rf["n_elsewhere"])
+    from pipeline.inference import routed_payload
+
+    torch.save(routed_payload(ck, tmp_path / "far.pt"), tmp_path / "routed.pt")  # refused
+    assert we.main([*argv, "--run", f"r={tmp_path / 'routed.pt'}@{store}"]) == 2
     assert we.main([*argv, "--run", f"w={tmp_path / 'none.pt'}@{store}"]) == 2
     assert we.main([*argv, "--run", "no-at-sign"]) == 2
     assert we.main([*argv, "--run", f"w={ck}@{store}", "--paired", "w,x"]) == 2

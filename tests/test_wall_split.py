@@ -191,3 +191,16 @@ def test_aliases_pieces_and_the_command_line(params_file, tmp_path, capsys):
         wall_split.wall_mask([("s", swapped)], joined, "similar", params, optima)
     with pytest.raises(MvpError, match="method 'label' is in none of the runs"):
         wall_split.split_table(joined, np.zeros(20, bool), ["label"], [], 100)
+
+
+def test_routed_counts_split_a_routed_runs_choices():
+    """--as a routed checkpoint's run: how often its wall network answered, at each kind of pose;
+    a run without the record, or missing a joined trial, adds nothing."""
+    joined = {"trial": np.array([0, 1, 2, 3])}
+    wall = np.array([True, True, False, False])
+    rec = {"trial": [3, 2, 1, 0], "routed": [True, False, None, True]}  # stored in another order
+    routed = ("r", "r.json", {"per_trial_view": {"similar": rec}})
+    plain = ("p", "p.json", {"per_trial_view": {"similar": {"trial": [0, 1, 2, 3]}}})
+    short = ("s", "s.json", {"per_trial_view": {"similar": {"trial": [0, 1], "routed": [1, 1]}}})
+    got = wall_split.routed_counts([routed, plain, short], joined, wall, "similar")
+    assert got == {"r": {"wall": 1, "elsewhere": 1}}

@@ -425,12 +425,12 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         s_i = int(rng.integers(len(pool.levels)))
         obj = pool.objects[j]
         pose = object_pose(params, pool.rest[j], float(pool.levels[s_i]), obj, rng)
+        if cfg.wall_share > 0 and at_wall(optima[obj.object_id], pose, params.views, lay) != (
+            want_wall
+        ):
+            rejected["wall_share"] += 1
+            continue
         if cfg.label in ADMISSIBLE_PICKS:
-            if cfg.wall_share > 0 and at_wall(optima[obj.object_id], pose, params.views, lay) != (
-                want_wall
-            ):
-                rejected["wall_share"] += 1
-                continue
             p_obj = admissible_optimum(
                 optima[obj.object_id], pose, params.views, lay, ADMISSIBLE_PICKS[cfg.label]
             )
@@ -441,7 +441,8 @@ def draw_sample(params: Params, pool: Pool, optima: dict[str, Any], index: int) 
         elif cfg.label != "scene":  # scene: chosen below, once the scene is rendered
             p_obj = label_optimum(optima[obj.object_id], pose, pool.rest[j], cfg.label)
             t_best = best_position(pose[:3], pose[3:], p_obj)  # Eq. 1
-            if not admissible(t_best[None], pose[:3], params.views, lay)[0]:
+            # samples.keep_walls: the label stays where Eq. 1 puts it, in the region or not
+            if not cfg.keep_walls and not admissible(t_best[None], pose[:3], params.views, lay)[0]:
                 rejected["optimum_inadmissible"] += 1
                 continue
         bodies = {pool.body_of[(j, s_i)]: pose}

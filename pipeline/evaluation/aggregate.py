@@ -273,7 +273,8 @@ def per_trial_views(results: Sequence[TrialResult], methods: Sequence[str]) -> d
     """Each trial's decision record, per group: the object's true pose at S0, every method's
     camera pose (world, [x, y, z, qw, qx, qy, qz]; None where it did not run), MVPNet's clamp
     reason (None when its prediction was admissible or no network ran; ``no_prediction`` when
-    the view showed too little) and its relook position's distance to the Eq. 1 label.  The
+    the view showed too little) and its relook position's distance to the Eq. 1 label; with a
+    routed checkpoint, ``routed``: whether its wall network answered.  The
     trials are in ``per_trial``'s order, so a trial's outcomes can be set beside where each
     method looked (``scripts/view_gaps.py``)."""
     out: dict[str, Any] = {}
@@ -294,6 +295,8 @@ def per_trial_views(results: Sequence[TrialResult], methods: Sequence[str]) -> d
                 for m in methods
             },
         }
+        if any(r.routed is not None for r in rs):  # a routed checkpoint (docs/wall_policy.md)
+            out[g]["routed"] = [r.routed for r in rs]
     return out
 
 

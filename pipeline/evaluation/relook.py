@@ -176,10 +176,18 @@ def predict_relook(
     layout,
     rng: np.random.Generator,
     obj_pose: np.ndarray | None = None,
+    info: dict[str, Any] | None = None,
 ) -> tuple[np.ndarray, bool, bool, np.ndarray | None]:
     """:func:`predict_view` plus the raw predicted position (3,) world, before any clamp (None
     when nothing was predicted).  ``obj_pose`` (7,): the object's true world pose, passed to the
-    network only when it is the privileged ceiling (``model.privileged_pose``)."""
+    network only when it is the privileged ceiling (``model.privileged_pose``).
+
+    A routed checkpoint (``model.wall``, ``mvp route``; docs/wall_policy.md) runs its primary
+    network first (or its ``--test`` network, then the primary answers where that one's view
+    passes); where that network's raw position is not admissible around ``centre`` for one of
+    the checkpoint's reasons (``model.route_on``), its wall network answers from the same inputs, and that answer is clamped and aimed as any.
+    ``info``, when given, gets ``routed``: whether the wall network answered (None: no routed
+    checkpoint, or nothing predicted)."""
     from pipeline.geometry import object_in_camera
     from pipeline.inference import predict, target_pose
 
@@ -190,8 +198,20 @@ def predict_relook(
     rel = None
     if model.cfg.privileged_pose and obj_pose is not None:
         rel = object_in_camera(view.cam_pose, obj_pose)
-    dt, dq = predict(model, m, p, view.cam_pose[3:], rel)  # one torch thread (see predict)
+    routed = None
+    if model.wall is None:
+        dt, dq = predict(model, m, p, view.cam_pose[3:], rel)  # one torch thread (see predict)
+    else:  # the test network (the primary unless --test) decides who answers
+        first = "primary" if model.route_test is None else "test"
+        dt, dq = predict(model, m, p, view.cam_pose[3:], rel, first)
+        why = clamp_reason(target_pose(view.cam_pose, dt, dq)[:3], centre, params.views, layout)
+        routed = why in model.route_on  # its view left the region: the wall network answers
+        answer = "wall" if routed else "primary"
+        if answer != first:
+            dt, dq = predict(model, m, p, view.cam_pose[3:], rel, answer)
     target = target_pose(view.cam_pose, dt, dq)
+    if info is not None:
+        info["routed"] = routed
     raw = np.asarray(target[:3], dtype=np.float64).copy()
     pos, clamped = clamp_to_region(target[:3], centre, params.views, layout, rng)
     if clamped:
@@ -299,7 +319,8 @@ class RelookContext:
     cache: dict[str, Any] = field(default_factory=dict)
 
     def prediction(self) -> tuple[np.ndarray, bool, bool, np.ndarray | None, float]:
-        """MVPNet's (pose, clamped, predicted, raw position, seconds), computed once."""
+        """MVPNet's (pose, clamped, predicted, raw position, seconds), computed once; a routed
+        checkpoint's choice of network is ``cache["route"]["routed"]``."""
         if "prediction" not in self.cache:
             net = self.net()  # loaded once per process, outside the decision time
             t = time.perf_counter()
@@ -311,6 +332,7 @@ class RelookContext:
                 self.layout,
                 self.stream("optimized"),
                 self.true_obj_pose,
+                self.cache.setdefault("route", {}),
             )
             self.cache["prediction"] = (*out, time.perf_counter() - t)
         return self.cache["prediction"]

@@ -87,6 +87,7 @@ class TrialResult:
     clamp_reason: str | None = None
     pred_obj: np.ndarray | None = None
     label_obj: np.ndarray | None = None
+    routed: bool | None = None  # a routed checkpoint's wall network answered (docs/wall_policy.md)
 
 
 def label_optimum(
@@ -315,4 +316,5 @@ def run_trial(
         clamp_reason=reason,
         pred_obj=None if raw is None else R0.T @ (raw - centre),
         label_obj=p_obj,
+        routed=ctx.cache.get("route", {}).get("routed"),
     )

@@ -57,15 +57,31 @@ MOVED_M = 1e-3  # a label view this far from Eq. 1's position was clamped (poses
 
 def _load(spec: str) -> dict:
     """One run, or pieces of one (``A.json+B.json``: a run and its ``--first-trial``
-    continuation, joined as ``scripts/share_by_trials.py`` does; their per_trial_view is not
-    kept)."""
+    continuation, joined as ``scripts/share_by_trials.py`` does; of their per_trial_view only
+    a routed checkpoint's routes are kept, :func:`join_routes`)."""
     runs = []
     for part in spec.split("+"):
         path = Path(part)
         if not path.exists():
             raise MvpError(f"{path}: no such run; write it with `mvp results --metrics {path}`")
         runs.append(json.loads(path.read_text()))
-    return runs[0] if len(runs) == 1 else join_pieces(runs)
+    if len(runs) == 1:
+        return runs[0]
+    return {**join_pieces(runs), "per_trial_view": join_routes(runs)}
+
+
+def join_routes(pieces: Sequence[dict]) -> dict[str, dict[str, list]]:
+    """{group: {"trial", "routed"}} of a routed checkpoint's run in pieces, for each group every
+    piece recorded its routes for (``per_trial_view.<group>.routed``); {} for other runs."""
+    out: dict[str, dict[str, list]] = {}
+    for g in GROUPS:
+        recs = [p.get("per_trial_view", {}).get(g, {}) for p in pieces]
+        if all("routed" in r for r in recs):
+            out[g] = {
+                "trial": [k for r in recs for k in r["trial"]],
+                "routed": [x for r in recs for x in r["routed"]],
+            }
+    return out
 
 
 def join_runs(

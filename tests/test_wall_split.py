@@ -204,3 +204,11 @@ def test_routed_counts_split_a_routed_runs_choices():
     short = ("s", "s.json", {"per_trial_view": {"similar": {"trial": [0, 1], "routed": [1, 1]}}})
     got = wall_split.routed_counts([routed, plain, short], joined, wall, "similar")
     assert got == {"r": {"wall": 1, "elsewhere": 1}}
+
+
+def test_pieces_of_a_routed_run_keep_their_routes():
+    a = {"per_trial_view": {"similar": {"trial": [0, 1], "routed": [True, False], "clamp": [1, 2]}}}
+    b = {"per_trial_view": {"similar": {"trial": [2], "routed": [True]}, "novel": {"trial": [2]}}}
+    got = wall_split.join_routes([a, b])
+    assert got == {"similar": {"trial": [0, 1, 2], "routed": [True, False, True]}}
+    assert wall_split.join_routes([{}, b]) == {}

@@ -10,11 +10,14 @@ group and split each method's SR-5 gain over ``initial`` (paired, 95 % bootstrap
 share of a reference's gain (``--share``, default ``oracle`` and ``label``) and, with
 ``--pairs``, paired differences between methods. ``--hybrid`` composes a method of one
 method's outcomes at the wall poses and another's elsewhere: a ceiling, since no relook knows
-which poses are wall poses without the object's true pose::
+which poses are wall poses without the object's true pose. ``--by-route`` composes one from a
+routed checkpoint's run (``mvp route``, docs/wall_policy.md) where its wall network answered and
+another method elsewhere, which needs no true pose::
 
     python scripts/wall_split.py RUN.json[+NEXT.json] ... [--as NAME=RUN.json ...] \\
         [--methods optimized,label,oracle] [--share oracle,label] [--pairs A-B,...] \\
-        [--hybrid NAME=WALL:ELSEWHERE ...] [--detector antipodal] [--params params.yaml] \\
+        [--hybrid NAME=WALL:ELSEWHERE ...] [--by-route NAME=ROUTED:ELSEWHERE ...] \\
+        [--detector antipodal] [--params params.yaml] \\
         [--optima data/optima.json] [--json OUT.json] [--markdown OUT.md] [--figure OUT.png]
 
 The runs are joined trial by trial (by group and trial index) on the trials every one of them
@@ -196,13 +199,12 @@ def wall_mask(
     return wall, moved
 
 
-def routed_counts(
-    aliases: Sequence[tuple[str, str, dict]], joined: dict, wall: np.ndarray, group: str
-) -> dict[str, dict[str, int]]:
-    """For each ``--as`` run of a routed checkpoint (its ``per_trial_view`` has ``routed``,
-    docs/wall_policy.md): {NAME: {"wall", "elsewhere"}}, the joined trials of each kind where its
-    wall network answered.  A run's routing is known only on the trials it recorded."""
-    out: dict[str, dict[str, int]] = {}
+def route_flags(
+    aliases: Sequence[tuple[str, str, dict]], joined: dict, group: str
+) -> dict[str, np.ndarray]:
+    """{NAME: (n,) bool} for each ``--as`` run of a routed checkpoint that recorded its route on
+    every joined trial: where its wall network answered."""
+    out: dict[str, np.ndarray] = {}
     for name, _, run in aliases:
         rec = run.get("per_trial_view", {}).get(group, {})
         if "routed" not in rec:
@@ -210,9 +212,43 @@ def routed_counts(
         at = {k: i for i, k in enumerate(rec["trial"])}
         if any(int(k) not in at for k in joined["trial"]):
             continue  # a joined continuation without its record
-        flags = np.array([bool(rec["routed"][at[int(k)]]) for k in joined["trial"]])
-        out[name] = {"wall": int((flags & wall).sum()), "elsewhere": int((flags & ~wall).sum())}
+        out[name] = np.array([bool(rec["routed"][at[int(k)]]) for k in joined["trial"]])
     return out
+
+
+def add_by_route(
+    joined: dict, flags: dict[str, np.ndarray], name: str, routed: str, elsewhere: str
+) -> None:
+    """Method ``name`` in ``joined``: the routed run ``routed``'s outcomes where its wall network
+    answered, ``elsewhere``'s at the other trials.  Not privileged: the route is the test
+    network's, from the observation.  Since every method's draws are keyed by trial and name,
+    this is what a checkpoint with the same test network and ``elsewhere``'s network as primary
+    would score (docs/wall_policy.md checks it against such a run, trial for trial)."""
+    if routed not in flags:
+        raise MvpError(
+            f"--by-route {name}: {routed!r} is no --as run with a route on every joined trial"
+        )
+    for m in (routed, elsewhere):
+        if m not in joined["c5"]:
+            raise MvpError(f"--by-route {name}: method {m!r} is in none of the runs")
+    if name in joined["c5"]:
+        raise MvpError(f"--by-route {name}: a run already has a method of that name")
+    for c in ("c1", "c5"):
+        joined[c][name] = [
+            joined[c][routed if f else elsewhere][i] for i, f in enumerate(flags[routed].tolist())
+        ]
+
+
+def routed_counts(
+    aliases: Sequence[tuple[str, str, dict]], joined: dict, wall: np.ndarray, group: str
+) -> dict[str, dict[str, int]]:
+    """For each ``--as`` run of a routed checkpoint (its ``per_trial_view`` has ``routed``,
+    docs/wall_policy.md): {NAME: {"wall", "elsewhere"}}, the joined trials of each kind where its
+    wall network answered.  A run's routing is known only on the trials it recorded."""
+    return {
+        name: {"wall": int((f & wall).sum()), "elsewhere": int((f & ~wall).sum())}
+        for name, f in route_flags(aliases, joined, group).items()
+    }
 
 
 def add_hybrid(joined: dict, wall: np.ndarray, name: str, at_walls: str, elsewhere: str) -> None:
@@ -391,6 +427,15 @@ def main(argv: list[str] | None = None) -> int:
         "--pairs", default="", help="paired differences to print, e.g. optimized-label,label-oracle"
     )
     ap.add_argument(
+        "--by-route",
+        action="append",
+        default=[],
+        metavar="NAME=ROUTED:ELSEWHERE",
+        help="a method made of the --as routed run ROUTED's outcomes where its wall network "
+        "answered and ELSEWHERE's at the rest (what a checkpoint with ROUTED's test and "
+        "ELSEWHERE's network as primary scores)",
+    )
+    ap.add_argument(
         "--hybrid",
         action="append",
         default=[],
@@ -434,6 +479,15 @@ def main(argv: list[str] | None = None) -> int:
             hybrids.append((name, hw, he))
             if name not in methods:
                 methods.append(name)
+        by_route = []
+        for spec in a.by_route:
+            name, sep, rest = spec.partition("=")
+            hr, sep2, he = rest.partition(":")
+            if not (sep and sep2 and name and hr and he):
+                raise MvpError(f"--by-route {spec!r}: write it NAME=ROUTED_RUN:ELSEWHERE_METHOD")
+            by_route.append((name, hr, he))
+            if name not in methods:
+                methods.append(name)
         params = load_params(a.params)
         if not a.optima.exists():
             raise MvpError(f"{a.optima}: no optima; write them with `dvc repro optimum`")
@@ -444,6 +498,7 @@ def main(argv: list[str] | None = None) -> int:
             "shares": shares,
             "pairs": pairs,
             "hybrids": hybrids,
+            **({"by_route": by_route} if by_route else {}),
             "runs": list(a.runs),
             "groups": {},
         }
@@ -454,6 +509,9 @@ def main(argv: list[str] | None = None) -> int:
             wall, moved = wall_mask(runs, joined, g, params, optima)
             for name, hw, he in hybrids:
                 add_hybrid(joined, wall, name, hw, he)
+            flags = route_flags(aliases, joined, g) if by_route else {}
+            for name, hr, he in by_route:
+                add_by_route(joined, flags, name, hr, he)
             res["groups"][g] = {
                 "splits": split_table(joined, wall, methods, shares, a.bootstrap, pairs),
                 "label_moved": moved,

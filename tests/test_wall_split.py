@@ -212,3 +212,16 @@ def test_pieces_of_a_routed_run_keep_their_routes():
     got = wall_split.join_routes([a, b])
     assert got == {"similar": {"trial": [0, 1, 2], "routed": [True, False, True]}}
     assert wall_split.join_routes([{}, b]) == {}
+
+
+def test_by_route_takes_the_routed_runs_outcomes_where_it_handed_over():
+    joined = {"trial": np.array([0, 1, 2]), "c1": {"r": [1, 0, 1], "optimized": [0, 1, 0]},
+              "c5": {"r": [5, 0, 4], "optimized": [1, 3, 2]}}  # fmt: skip
+    run = {"per_trial_view": {"similar": {"trial": [0, 1, 2], "routed": [True, False, True]}}}
+    flags = wall_split.route_flags([("r", "r.json", run)], joined, "similar")
+    wall_split.add_by_route(joined, flags, "composed", "r", "optimized")
+    assert joined["c5"]["composed"] == [5, 3, 4] and joined["c1"]["composed"] == [1, 1, 1]
+    with pytest.raises(MvpError, match="no --as run with a route"):
+        wall_split.add_by_route(joined, {}, "x", "r", "optimized")
+    with pytest.raises(MvpError, match="already has a method"):
+        wall_split.add_by_route(joined, flags, "composed", "r", "optimized")

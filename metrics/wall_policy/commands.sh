@@ -50,3 +50,10 @@ python scripts/wall_split.py $P/run2000/results.json+$P/continued/results_2000-4
   --as tested=$W/results_tested.json+$W/results_tested_2000-6599.json --methods optimized,tested,label_admissible,oracle \
   --share oracle --pairs tested-optimized --hybrid gated_admissible=label_admissible:optimized \
   --params $RP --json $W/split6600.json --markdown $W/split6600.md
+# compositions by route (no run of their own): `routed`'s answers where it handed over and the
+# default's elsewhere is `tested` (their difference reads 0 on every trial: the route moves no
+# other draw), and `routed_all`'s likewise is routing on every clamp reason with the default's answers
+python scripts/wall_split.py $P/run2000/results.json --as routed=$W/results_routed.json --as routed_all=$W/results_routed_all.json \
+  --as tested=$W/results_tested.json --by-route composed=routed:optimized --by-route composed_all=routed_all:optimized \
+  --methods optimized,tested,composed,composed_all,oracle --share oracle --pairs tested-composed,composed_all-optimized \
+  --params $RP --json $W/by_route2000.json --markdown $W/by_route2000.md

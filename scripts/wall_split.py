@@ -406,6 +406,22 @@ def figure(res: dict, methods: Sequence[str], path: Path) -> None:
     save_png(fig, path)
 
 
+def _compositions(
+    specs: Sequence[str], flag: str, form: str, methods: list[str]
+) -> list[tuple[str, str, str]]:
+    """``NAME=A:B`` options as (NAME, A, B), each NAME appended to ``methods``."""
+    out = []
+    for spec in specs:
+        name, sep, rest = spec.partition("=")
+        first, sep2, second = rest.partition(":")
+        if not (sep and sep2 and name and first and second):
+            raise MvpError(f"{flag} {spec!r}: write it NAME={form}")
+        out.append((name, first, second))
+        if name not in methods:
+            methods.append(name)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
@@ -470,24 +486,8 @@ def main(argv: list[str] | None = None) -> int:
             aliases.append((name, file, _load(file)))
             if name not in methods:
                 methods.append(name)
-        hybrids = []
-        for spec in a.hybrid:
-            name, sep, rest = spec.partition("=")
-            hw, sep2, he = rest.partition(":")
-            if not (sep and sep2 and name and hw and he):
-                raise MvpError(f"--hybrid {spec!r}: write it NAME=WALL_METHOD:ELSEWHERE_METHOD")
-            hybrids.append((name, hw, he))
-            if name not in methods:
-                methods.append(name)
-        by_route = []
-        for spec in a.by_route:
-            name, sep, rest = spec.partition("=")
-            hr, sep2, he = rest.partition(":")
-            if not (sep and sep2 and name and hr and he):
-                raise MvpError(f"--by-route {spec!r}: write it NAME=ROUTED_RUN:ELSEWHERE_METHOD")
-            by_route.append((name, hr, he))
-            if name not in methods:
-                methods.append(name)
+        hybrids = _compositions(a.hybrid, "--hybrid", "WALL_METHOD:ELSEWHERE_METHOD", methods)
+        by_route = _compositions(a.by_route, "--by-route", "ROUTED_RUN:ELSEWHERE_METHOD", methods)
         params = load_params(a.params)
         if not a.optima.exists():
             raise MvpError(f"{a.optima}: no optima; write them with `dvc repro optimum`")

@@ -71,3 +71,28 @@ def params_file(tmp_path: Path, mesh_dir: Path):
         return p
 
     return make
+
+
+def front_view(params):
+    """(view, centre, layout): an observation of a small cloud at the compartment's object
+    position from 0.46 m in front of it (elevation 12.5 deg, admissible), camera looking along
+    +y; for relook tests that need no rendering."""
+    from pipeline.evaluation.world import View
+    from pipeline.geometry import matrix_to_quat
+    from pipeline.sim.layout import Layout
+
+    lay = Layout.from_config(params.scene)
+    centre = np.array([0.0, lay.setback, lay.table_z + 0.04])
+    R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # looks along +y
+    cam = np.concatenate([centre + [0.0, -0.45, 0.1], matrix_to_quat(R)])
+    pts = (centre + np.random.default_rng(0).normal(0, 0.02, (300, 3)) - cam[:3]) @ R
+    view = View(
+        cam_pose=cam,
+        depth=np.zeros((64, 64), np.float32),
+        mask=np.pad(np.ones((30, 30), bool), 17),
+        obj_points=pts.astype(np.float32),
+        scene_points=np.zeros((0, 3), np.float32),
+        table=(np.array([0.0, 0.0, 1.0]), 0.0),
+        intrinsics=(50.0, 50.0, 32.0, 32.0),
+    )
+    return view, centre, lay

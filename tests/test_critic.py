@@ -19,6 +19,7 @@ from pipeline.model.loss import critic_loss
 from pipeline.model.mvpnet import build_model
 from pipeline.sim.catalog import build_catalog
 from pipeline.training import critic_metrics
+from tests.conftest import front_view
 
 FRONT = [0.05, -0.42, 0.12]  # an admissible Eq. 1 optimum (object frame) for every object
 
@@ -175,9 +176,7 @@ def test_a_critic_trains_loads_and_chooses_its_best_view(tmp_path, params_file):
     and the critic relook aims at the candidate it scores best (a model without the head makes
     the relook absent)."""
     from pipeline import evaluation as ev
-    from pipeline.evaluation.world import View
     from pipeline.inference import critic_scores, load_model, preprocess
-    from pipeline.sim.layout import Layout
     from pipeline.training import train
     from pipeline.views import sample_positions
 
@@ -210,23 +209,8 @@ def test_a_critic_trains_loads_and_chooses_its_best_view(tmp_path, params_file):
     with pytest.raises(MvpError, match="expected \\(K, 3\\)"):
         critic_scores(model, b["mask"][0].numpy(), b["points"].numpy(), b["cam_q"].numpy(), s)
 
-    lay = Layout.from_config(params.scene)
-    centre = np.array([0.0, lay.setback, lay.table_z + 0.04])
-    cam = np.concatenate([centre + [0.0, -0.45, 0.1], [0.0, 0.0, 0.0, 0.0]])
-    R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # looks along +y
-    from pipeline.geometry import matrix_to_quat
-
-    cam[3:] = matrix_to_quat(R)
-    pts = (centre + np.random.default_rng(0).normal(0, 0.02, (300, 3)) - cam[:3]) @ R
-    view = View(
-        cam_pose=cam,
-        depth=np.zeros((64, 64), np.float32),
-        mask=np.pad(np.ones((30, 30), bool), 17),
-        obj_points=pts.astype(np.float32),
-        scene_points=np.zeros((0, 3), np.float32),
-        table=(np.array([0.0, 0.0, 1.0]), 0.0),
-        intrinsics=(50.0, 50.0, 32.0, 32.0),
-    )
+    view, centre, lay = front_view(params)
+    cam, R = view.cam_pose, quat_to_matrix(view.cam_pose[3:])
     ctx = ev.RelookContext(
         params=params,
         layout=lay,

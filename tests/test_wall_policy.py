@@ -15,14 +15,14 @@ from pipeline.config import ComputeConfig, ConfigError, ModelConfig, TrainConfig
 from pipeline.dataset.samples import at_wall, generate_samples, split_indices, wall_sample
 from pipeline.errors import MvpError
 from pipeline.evaluation import relook as R
-from pipeline.evaluation.world import View
-from pipeline.geometry import best_position, matrix_to_quat, quat_to_matrix
+from pipeline.geometry import best_position, quat_to_matrix
 from pipeline.inference import ROUTE_REASONS, checkpoint_payload, load_model, params_hash, predict
 from pipeline.model.mvpnet import build_model
 from pipeline.sim.catalog import build_catalog
 from pipeline.sim.layout import Layout
 from pipeline.views import admissible
 from stages.cli import app
+from tests.conftest import front_view
 
 EDGE = [0.37, -0.26, 0.12]  # azimuth 55 deg of the tiny profile's +-60: out at some yaws
 FRONT = [0.05, -0.42, 0.12]  # admissible at the tiny profile's poses
@@ -129,30 +129,12 @@ def nets(tmp_path_factory):
     return d, _fixed(d, "stay.pt", 0, [0.0, 0.0, 0.0]), _fixed(d, "far.pt", 1, [0.0, 0.0, 5.0])
 
 
-def _view(params):
-    lay = Layout.from_config(params.scene)
-    centre = np.array([0.0, lay.setback, lay.table_z + 0.04])
-    R_cam = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # looks along +y
-    cam = np.concatenate([centre + [0.0, -0.45, 0.1], matrix_to_quat(R_cam)])
-    pts = (centre + np.random.default_rng(0).normal(0, 0.02, (300, 3)) - cam[:3]) @ R_cam
-    view = View(
-        cam_pose=cam,
-        depth=np.zeros((64, 64), np.float32),
-        mask=np.pad(np.ones((30, 30), bool), 17),
-        obj_points=pts.astype(np.float32),
-        scene_points=np.zeros((0, 3), np.float32),
-        table=(np.array([0.0, 0.0, 1.0]), 0.0),
-        intrinsics=(50.0, 50.0, 32.0, 32.0),
-    )
-    return view, centre, lay
-
-
 def test_the_wall_network_answers_where_the_primary_leaves_the_region(nets, params_file):
     """The primary decides; where its raw view leaves the region for one of the checkpoint's
     reasons (``--on``), the wall network answers from the same inputs."""
     d, stay, far = nets
     params = load_params(params_file())
-    view, centre, lay = _view(params)
+    view, centre, lay = front_view(params)
     assert R.clamp_reason(view.cam_pose[:3], centre, params.views, lay) is None  # admissible
     assert ROUTE_REASONS == R.CLAMP_REASONS  # one list, kept in two modules
     # a plain checkpoint: nothing routed, its view 5 m away clamped as before

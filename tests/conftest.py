@@ -96,3 +96,18 @@ def front_view(params):
         intrinsics=(50.0, 50.0, 32.0, 32.0),
     )
     return view, centre, lay
+
+
+def predict_args(d: Path, checkpoint: Path) -> list[str]:
+    """`mvp predict`'s arguments for a 48x64 observation of a box 0.45 m away, written to ``d``
+    (depth.npy, mask.png), with ``checkpoint`` and a camera pose tilted 45 deg down."""
+    from PIL import Image
+
+    v, u = np.mgrid[0:48, 0:64]
+    mask = (abs(u - 30) < 12) & (abs(v - 26) < 9)
+    np.save(d / "depth.npy", np.where(mask, 0.45, 0.0))
+    Image.fromarray(mask.astype(np.uint8) * 255).save(d / "mask.png")
+    args = ["predict", "--depth", d / "depth.npy", "--mask", d / "mask.png"]
+    args += ["--fx", 60, "--fy", 60, "--cx", 32, "--cy", 24, "--checkpoint", checkpoint]
+    args += ["--cam-pose", 0.1, -0.4, 0.6, 0.9238795, -0.3826834, 0.0, 0.0]
+    return list(map(str, args))

@@ -16,6 +16,7 @@ from pipeline.model.ensemble import Ensemble
 from pipeline.model.mvpnet import build_model
 from pipeline.model.traced import observation
 from stages.cli import app
+from tests.conftest import predict_args
 
 # the default frame (world): every member reads the camera's orientation too
 CFG = ModelConfig(width=16, layers=1, heads=2, centroids=4, mask_base_width=4)
@@ -102,16 +103,7 @@ def test_an_ensemble_member_joins_with_its_members(members):
 def test_predict_runs_an_ensemble(members, tmp_path):
     d, (a, b, _) = members
     assert _run("--member", a, "--member", b, "--out", tmp_path / "e.pt").exit_code == 0
-    v, u = np.mgrid[0:48, 0:64]
-    mask = (abs(u - 30) < 12) & (abs(v - 26) < 9)
-    np.save(tmp_path / "depth.npy", np.where(mask, 0.45, 0.0))
-    from PIL import Image
-
-    Image.fromarray(mask.astype(np.uint8) * 255).save(tmp_path / "mask.png")
-    args = ["predict", "--depth", tmp_path / "depth.npy", "--mask", tmp_path / "mask.png"]
-    args += ["--fx", 60, "--fy", 60, "--cx", 32, "--cy", 24, "--checkpoint", tmp_path / "e.pt"]
-    args += ["--cam-pose", 0.1, -0.4, 0.6, 0.9238795, -0.3826834, 0.0, 0.0]
-    res = CliRunner().invoke(app, list(map(str, args)))
+    res = CliRunner().invoke(app, predict_args(tmp_path, tmp_path / "e.pt"))
     assert res.exit_code == 0, res.output
     assert len(json.loads(res.stdout.strip().splitlines()[-1])["target_pose"]) == 7
 

@@ -22,7 +22,7 @@ from pipeline.sim.catalog import build_catalog
 from pipeline.sim.layout import Layout
 from pipeline.views import admissible
 from stages.cli import app
-from tests.conftest import front_view
+from tests.conftest import front_view, predict_args
 
 EDGE = [0.37, -0.26, 0.12]  # azimuth 55 deg of the tiny profile's +-60: out at some yaws
 FRONT = [0.05, -0.42, 0.12]  # admissible at the tiny profile's poses
@@ -222,14 +222,5 @@ def test_bad_routes_are_one_error_line_and_no_output(nets, tmp_path):
 def test_mvp_predict_refuses_a_routed_checkpoint(nets, tmp_path):
     d, stay, far = nets
     assert _route("--primary", stay, "--wall", far, "--out", tmp_path / "r.pt").exit_code == 0
-    v, u = np.mgrid[0:48, 0:64]
-    mask = (abs(u - 30) < 12) & (abs(v - 26) < 9)
-    np.save(tmp_path / "depth.npy", np.where(mask, 0.45, 0.0))
-    from PIL import Image
-
-    Image.fromarray(mask.astype(np.uint8) * 255).save(tmp_path / "mask.png")
-    args = ["predict", "--depth", tmp_path / "depth.npy", "--mask", tmp_path / "mask.png"]
-    args += ["--fx", 60, "--fy", 60, "--cx", 32, "--cy", 24, "--checkpoint", tmp_path / "r.pt"]
-    args += ["--cam-pose", 0.1, -0.4, 0.6, 0.9238795, -0.3826834, 0.0, 0.0]
-    res = CliRunner().invoke(app, list(map(str, args)))
+    res = CliRunner().invoke(app, predict_args(tmp_path, tmp_path / "r.pt"))
     assert res.exit_code != 0 and "routed checkpoint" in res.output, res.output
